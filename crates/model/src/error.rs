@@ -64,6 +64,35 @@ pub enum ModelError {
         /// The encoder's message.
         problem: String,
     },
+    /// An embedded-model checkpoint directory is missing a file or holds a bad one.
+    #[error("checkpoint {path}: {problem}")]
+    Checkpoint {
+        /// The directory or file.
+        path: PathBuf,
+        /// What is wrong and what to do.
+        problem: String,
+    },
+    /// A tensor operation of the embedded model failed (shape or dtype mismatch: a bug or a
+    /// checkpoint that does not match its config).
+    #[error("embedded model: {0}")]
+    Tensor(String),
+    /// Building, reading or applying the tokenizer failed.
+    #[error("tokenizer: {0}")]
+    Tokenizer(String),
+    /// Training data could not be built for an episode.
+    #[error("episode {episode_id}: {problem}")]
+    Data {
+        /// The episode.
+        episode_id: String,
+        /// What went wrong.
+        problem: String,
+    },
+}
+
+impl From<candle_core::Error> for ModelError {
+    fn from(e: candle_core::Error) -> Self {
+        ModelError::Tensor(e.to_string())
+    }
 }
 
 /// Result with [`ModelError`].
