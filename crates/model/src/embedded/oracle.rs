@@ -1,1 +1,341 @@
-//! placeholder (being written)
+//! Oracle reasoning texts: what an agent that knew the simulator's ground truth would say in
+//! each AdaNav reasoning mode (description, summary, error correction, generic; AdaNav
+//! Sec. 3, the four prompts of `ReasoningMode`). They are the supervision targets of the
+//! embedded model's reasoning: built from the privileged semantic channel, the house plan,
+//! the instruction alignment and the geodesic field, never from anything the model sees.
+//!
+//! Every text is in the word-level tokenizer's format: lowercase words, numbers and the
+//! punctuation tokens `.` `,` `:` separated by single spaces ([`normalize_text`]). Room,
+//! category and colour words are the simulator's own names ([`adanav_sim::RoomKind::name`],
+//! [`adanav_sim::LandmarkCategory::name`], [`adanav_sim::ColorName::name`]), the words the
+//! instruction generator uses ("the red sofa", "the living room").
+
+use adanav_eval::ReasoningMode;
+use adanav_sim::collision::point_segment_distance;
+use adanav_sim::env::wrap_angle;
+use adanav_sim::render::Frame;
+use adanav_sim::{Episode, House, Pose};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ModelError, Result};
+
+/// Within this geodesic distance of the goal (metres) the stop clause is the active one:
+/// VLN-CE's success radius, so "now: stop by the sofa" is said where stopping succeeds.
+pub const NEAR_GOAL: f64 = 3.0;
+
+/// The oracle's text in every reasoning mode at one decision.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct OracleTexts {
+    /// Where the agent is and what it sees: `i am in the kitchen . i see the red sofa ahead .`
+    pub description: String,
+    /// Instruction progress: `done 1 of 3 . now : walk into the hallway .`
+    pub summary: String,
+    /// On or off the reference path, and how to recover.
+    pub error_correction: String,
+    /// The generic control prompt's target: room and active clause.
+    pub generic: String,
+}
+
+impl OracleTexts {
+    /// The text of `mode`.
+    pub fn get(&self, mode: ReasoningMode) -> &str {
+        match mode {
+            ReasoningMode::Description => &self.description,
+            ReasoningMode::Summary => &self.summary,
+            ReasoningMode::ErrorCorrection => &self.error_correction,
+            ReasoningMode::Generic => &self.generic,
+        }
+    }
+}
+
+/// Thresholds of the oracle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OracleConfig {
+    /// Smallest share of the frame's pixels a landmark needs to be mentioned, fraction
+    /// (default: 0.004, 16 pixels of a 64 x 64 frame).
+    pub min_landmark_fraction: f64,
+    /// Farthest nearest-pixel depth of a mentioned landmark, metres (default: 6.0).
+    pub max_landmark_depth: f64,
+    /// A landmark with `|bearing|` up to this is "ahead", degrees (default: 20).
+    pub ahead_bearing_deg: f64,
+    /// Off track beyond this distance from the reference-path polyline, metres (default: 1.0).
+    pub off_track_distance: f64,
+    /// Off track beyond this heading error against the geodesic direction, degrees
+    /// (default: 60).
+    pub off_track_heading_deg: f64,
+    /// Most landmarks one description names (default: 2).
+    pub max_landmarks: usize,
+}
+
+impl Default for OracleConfig {
+    fn default() -> Self {
+        OracleConfig {
+            min_landmark_fraction: 0.004,
+            max_landmark_depth: 6.0,
+            ahead_bearing_deg: 20.0,
+            off_track_distance: 1.0,
+            off_track_heading_deg: 60.0,
+            max_landmarks: 2,
+        }
+    }
+}
+
+/// Everything the oracle needs about the agent at one decision, from ground truth.
+#[derive(Debug, Clone, Copy)]
+pub struct OracleInput<'a> {
+    /// The house.
+    pub house: &'a House,
+    /// The episode (instruction, alignment, reference path).
+    pub episode: &'a Episode,
+    /// The agent's pose at the decision.
+    pub pose: Pose,
+    /// `Renderer::render_full` at `pose` (its semantic and depth channels are read).
+    pub frame: &'a Frame,
+    /// Heading of the geodesic shortest path from `pose`, radians, in [`Pose::heading`]'s
+    /// convention (0 looks along -Z, positive is to the left).
+    pub desired_heading: f64,
+    /// Geodesic distance from `pose` to the goal, metres.
+    pub distance_to_goal: f64,
+    /// Reference-path index reached ([`progress_index`]).
+    pub progress_index: usize,
+}
+
+/// One instruction clause: normalized text and the last reference-path index it describes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Clause {
+    /// [`normalize_text`] of the clause, without a trailing `.` or `,`.
+    pub text: String,
+    /// Last reference-path index the clause describes (inclusive).
+    pub path_end: usize,
+}
+
+/// Lowercase `s` and put it in the tokenizer's format: `.` `,` `:` become separate tokens
+/// (`;` becomes `,`, `!` and `?` become `.`), apostrophes are dropped ("don't" -> "dont"),
+/// every other non-alphanumeric character (hyphens included) separates words, non-ASCII
+/// letters are dropped, and tokens are joined by single spaces.
+pub fn normalize_text(s: &str) -> String {
+    let mut spaced = String::with_capacity(s.len() + 8);
+    for c in s.chars() {
+        match c {
+            'a'..='z' | '0'..='9' => spaced.push(c),
+            'A'..='Z' => spaced.push(c.to_ascii_lowercase()),
+            '.' | '!' | '?' => spaced.push_str(" . "),
+            ',' | ';' => spaced.push_str(" , "),
+            ':' => spaced.push_str(" : "),
+            '\'' | '\u{2019}' | '`' => {}
+            c if c.is_alphabetic() => {}
+            _ => spaced.push(' '),
+        }
+    }
+    spaced.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+/// The instruction's clauses from `episode.alignment`, or the whole instruction as one clause
+/// ending at the last reference point when the episode has no alignment. An error names the
+/// episode when a span does not index the instruction or a clause has no words.
+pub fn episode_clauses(episode: &Episode) -> Result<Vec<Clause>> {
+    let text = &episode.instruction.instruction_text;
+    let bad = |problem: String| ModelError::Data {
+        episode_id: episode.episode_id.0.clone(),
+        problem,
+    };
+    let last = episode.reference_path.len().saturating_sub(1);
+    let spans: Vec<(usize, usize, usize)> = match &episode.alignment {
+        Some(a) if !a.is_empty() => a
+            .iter()
+            .map(|c| (c.char_start, c.char_end, c.path_end))
+            .collect(),
+        _ => vec![(0, text.len(), last)],
+    };
+    spans
+        .into_iter()
+        .enumerate()
+        .map(|(i, (start, end, path_end))| {
+            let raw = text.get(start..end).ok_or_else(|| {
+                bad(format!(
+                    "alignment clause {i} spans bytes {start}..{end}, not a piece of the \
+                     {}-byte instruction (regenerate the dataset)",
+                    text.len()
+                ))
+            })?;
+            let norm = normalize_text(raw);
+            let trimmed = norm.trim_end_matches([' ', '.', ',']).to_string();
+            if trimmed.is_empty() {
+                return Err(bad(format!("alignment clause {i} ({raw:?}) has no words")));
+            }
+            Ok(Clause {
+                text: trimmed,
+                path_end,
+            })
+        })
+        .collect()
+}
+
+/// Monotone progress along the reference path: the index of the reference point nearest to
+/// `pos` (x-z plane) among `previous..=min(previous + 3, len - 1)`.
+///
+/// Why a window and not the global nearest point: reference paths pass close to themselves
+/// (out of a room and back past its door, two sides of one wall), so the global nearest
+/// point can jump backwards or far ahead; a perturbed agent must not "complete" clauses it
+/// never walked, nor undo ones it did. With 1 m reference spacing, 3 points per decision is
+/// more than a 3-primitive (0.75 m) macro can cover. 0 for an empty path.
+pub fn progress_index(episode: &Episode, pos: [f64; 3], previous: usize) -> usize {
+    let path = &episode.reference_path;
+    let Some(last) = path.len().checked_sub(1) else {
+        return 0;
+    };
+    let lo = previous.min(last);
+    let hi = (lo + 3).min(last);
+    let d2 = |q: &[f64; 3]| (q[0] - pos[0]).powi(2) + (q[2] - pos[2]).powi(2);
+    // Ties go to the smaller index (first minimum) so progress is never overstated.
+    (lo..=hi).fold(lo, |best, k| {
+        if d2(&path[k]) < d2(&path[best]) {
+            k
+        } else {
+            best
+        }
+    })
+}
+
+/// Distance from `pos` to the reference-path polyline on the x-z plane, metres (`inf` for
+/// an empty path).
+pub fn distance_to_path(episode: &Episode, pos: [f64; 3]) -> f64 {
+    let p = [pos[0], pos[2]];
+    let path: Vec<[f64; 2]> = episode
+        .reference_path
+        .iter()
+        .map(|q| [q[0], q[2]])
+        .collect();
+    match path.len() {
+        0 => f64::INFINITY,
+        1 => ((p[0] - path[0][0]).powi(2) + (p[1] - path[0][1]).powi(2)).sqrt(),
+        _ => path
+            .windows(2)
+            .map(|w| point_segment_distance(p, w[0], w[1]))
+            .fold(f64::INFINITY, f64::min),
+    }
+}
+
+/// The oracle's texts at one decision (see the module doc for the formats).
+pub fn oracle_texts(input: &OracleInput, cfg: &OracleConfig) -> OracleTexts {
+    let room = room_sentence(input);
+    let active = active_clause(input);
+    OracleTexts {
+        description: format!("{room} {}", landmark_sentence(input, cfg)),
+        summary: format!(
+            "done {} of {} . now : {} .",
+            active.done, active.total, active.text
+        ),
+        error_correction: correction(input, cfg),
+        generic: format!("{room} now : {} .", active.text),
+    }
+}
+
+fn room_sentence(input: &OracleInput) -> String {
+    let p = input.pose.position;
+    match input.house.room_at([p[0], p[2]]) {
+        Some(r) => format!("i am in the {} .", r.kind.name()),
+        None => "i am in a doorway .".to_string(),
+    }
+}
+
+fn landmark_sentence(input: &OracleInput, cfg: &OracleConfig) -> String {
+    let ahead = cfg.ahead_bearing_deg.to_radians();
+    let seen: Vec<String> = input
+        .frame
+        .visible_landmarks()
+        .into_iter()
+        .filter(|v| {
+            v.fraction >= cfg.min_landmark_fraction && v.min_depth <= cfg.max_landmark_depth
+        })
+        .filter_map(|v| input.house.landmarks.get(v.id).map(|l| (v, l)))
+        .take(cfg.max_landmarks)
+        .map(|(v, l)| {
+            let dir = if v.bearing > ahead {
+                "on my left"
+            } else if v.bearing < -ahead {
+                "on my right"
+            } else {
+                "ahead"
+            };
+            format!("the {} {} {dir}", l.color.name(), l.category.name())
+        })
+        .collect();
+    if seen.is_empty() {
+        "i see no landmark .".to_string()
+    } else {
+        format!("i see {} .", seen.join(" and "))
+    }
+}
+
+struct Active {
+    done: usize,
+    total: usize,
+    text: String,
+}
+
+fn active_clause(input: &OracleInput) -> Active {
+    let clauses = episode_clauses(input.episode).unwrap_or_else(|_| {
+        // Unusable alignment: the whole instruction as one clause (rollouts validate first).
+        vec![Clause {
+            text: normalize_text(&input.episode.instruction.instruction_text)
+                .trim_end_matches([' ', '.', ','])
+                .to_string(),
+            path_end: input.episode.reference_path.len().saturating_sub(1),
+        }]
+    });
+    let n = clauses.len();
+    let p = input.progress_index;
+    // The last clause is the stop clause: only being near the goal makes it active, and it
+    // is never done (stopping ends the episode).
+    let by_progress = clauses[..n - 1]
+        .iter()
+        .take_while(|c| c.path_end < p)
+        .count();
+    let done = if input.distance_to_goal < NEAR_GOAL {
+        n - 1
+    } else {
+        by_progress
+    };
+    Active {
+        done,
+        total: n,
+        text: clauses[done].text.clone(),
+    }
+}
+
+fn correction(input: &OracleInput, cfg: &OracleConfig) -> String {
+    let d = distance_to_path(input.episode, input.pose.position);
+    let e = wrap_angle(input.desired_heading - input.pose.heading);
+    if d <= cfg.off_track_distance && e.abs() <= cfg.off_track_heading_deg.to_radians() {
+        return "i am on track .".to_string();
+    }
+    // Positive heading change is a left turn (pose.rs), so e > 0 means the way is leftwards.
+    let (side, turn) = if e.abs() > 135f64.to_radians() {
+        ("behind me", "turn around")
+    } else if e.abs() <= cfg.ahead_bearing_deg.to_radians() {
+        // Off the path but already facing the way back to it: keep going.
+        ("ahead", "move forward")
+    } else if e > 0.0 {
+        ("on my left", "turn left")
+    } else {
+        ("on my right", "turn right")
+    };
+    format!("i am off track . the path is {side} . i should {turn} .")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn normalize_spaces_punctuation_and_drops_odd_characters() {
+        assert_eq!(
+            normalize_text("Walk past the Red-sofa; don't stop. Then: LEFT!"),
+            "walk past the red sofa , dont stop . then : left ."
+        );
+        assert_eq!(normalize_text("  café  "), "caf");
+        assert_eq!(normalize_text(""), "");
+    }
+}

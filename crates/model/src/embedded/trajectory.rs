@@ -1,1 +1,407 @@
-//! placeholder (being written)
+//! Expert trajectories with DAgger-style perturbations, labelled by the oracle: the training
+//! data of the embedded model.
+//!
+//! At each decision the shortest-path follower (habitat's `ShortestPathFollower`, see
+//! `adanav_sim::follower`) is simulated on clones to get its next macro-action, 1-3
+//! identical primitives written as NaVILA text (`move forward 75 cm`, `turn left 30
+//! degrees`, `stop`; parsed back by [`crate::parse`]), and the oracle writes the reasoning
+//! texts of that pose. With an episode's noise probability the agent executes a uniformly
+//! random non-stop macro instead while the label stays the expert's, so the data visits
+//! states off the expert's path and labels them with the recovery action (DAgger, Ross et
+//! al. 2011, with the expert as the labelling policy; NaVILA/VLN-CE use the same idea with
+//! the oracle as the teacher). After a perturbation the follower replans from the new pose.
+//!
+//! Determinism: the noise level and perturbations of an episode come from a ChaCha8 stream
+//! keyed by `(seed, episode index)`; rendering, collision and the follower are pure, so the
+//! same seed and config give equal trajectories on any thread count.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use adanav_sim::config::AgentConfig;
+use adanav_sim::env::Env;
+use adanav_sim::follower::ShortestPathFollower;
+use adanav_sim::geodesic::{GeodesicCache, GeodesicField};
+use adanav_sim::housegen::HouseConfig;
+use adanav_sim::render::{Camera, Renderer};
+use adanav_sim::scene::house_for_episode_scene;
+use adanav_sim::task::NavTask;
+use adanav_sim::{Action, Episode, House, Pose};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::oracle::{
+    episode_clauses, normalize_text, oracle_texts, progress_index, OracleConfig, OracleInput,
+    OracleTexts, NEAR_GOAL,
+};
+use crate::error::{ModelError, Result};
+
+/// Most identical primitives one macro-action holds (NaVILA's 75 cm / 45 degrees).
+pub const MAX_REPEAT: usize = 3;
+
+/// Settings of the rollouts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrajectoryConfig {
+    /// Per-episode perturbation probabilities, one picked uniformly per episode: the chance
+    /// that a decision executes a random macro instead of the expert's (the label stays the
+    /// expert's), fractions in [0, 1] (default: [0.0, 0.1, 0.2, 0.3]).
+    pub noise_levels: Vec<f64>,
+    /// Most decisions (macro-actions) per episode (default: 120).
+    pub max_decisions: usize,
+    /// Camera of the privileged oracle render (default: 64 x 64, HFOV 90 deg, 1.25 m).
+    pub oracle_camera: Camera,
+    /// Oracle thresholds (default: [`OracleConfig::default`]).
+    pub oracle: OracleConfig,
+}
+
+impl Default for TrajectoryConfig {
+    fn default() -> Self {
+        TrajectoryConfig {
+            noise_levels: vec![0.0, 0.1, 0.2, 0.3],
+            max_decisions: 120,
+            oracle_camera: Camera::with_size(64, 64),
+            oracle: OracleConfig::default(),
+        }
+    }
+}
+
+impl TrajectoryConfig {
+    fn validate(&self, episode_id: &str) -> Result<()> {
+        let bad = |problem: String| ModelError::Data {
+            episode_id: episode_id.to_string(),
+            problem,
+        };
+        if self.noise_levels.is_empty()
+            || self.noise_levels.iter().any(|p| !(0.0..=1.0).contains(p))
+        {
+            return Err(bad(format!(
+                "trajectory config noise_levels {:?}: give at least one probability in [0, 1]",
+                self.noise_levels
+            )));
+        }
+        self.oracle_camera
+            .validate()
+            .map_err(|e| bad(format!("trajectory config oracle_camera: {e}")))
+    }
+}
+
+/// One decision of a rollout.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Decision {
+    /// Index into [`Trajectory::poses`] of the pose this decision is made at.
+    pub pose_index: usize,
+    /// The expert's macro as action text (the label).
+    pub action_text: String,
+    /// The macro actually executed (differs from the label when the noise fired).
+    pub executed_text: String,
+    /// The oracle's reasoning texts at the pose.
+    pub oracle: OracleTexts,
+}
+
+/// One rollout of one episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Trajectory {
+    /// Index of the episode in its source.
+    pub episode_index: usize,
+    /// Episode id.
+    pub episode_id: String,
+    /// The instruction, [`normalize_text`]ed.
+    pub instruction: String,
+    /// The reset pose, then the pose after every env step (queued primitives included).
+    pub poses: Vec<Pose>,
+    /// The decisions, in order.
+    pub decisions: Vec<Decision>,
+    /// The episode's perturbation probability.
+    pub noise: f64,
+    /// The agent called STOP within 3 m (geodesic) of the goal.
+    pub success: bool,
+}
+
+/// NaVILA action text of a macro of 1-3 identical primitives: `move forward 25|50|75 cm`,
+/// `turn left|right 15|30|45 degrees`, `stop`. Never panics: an empty macro or one holding
+/// STOP is `stop`, and a mixed or longer one (a caller bug, caught by a debug assertion) is
+/// written from its first primitive with the count clamped to 1-3.
+pub fn macro_text(actions: &[Action]) -> String {
+    debug_assert!(
+        !actions.is_empty()
+            && actions.len() <= MAX_REPEAT
+            && actions.iter().all(|a| *a == actions[0]),
+        "not a macro: {actions:?}"
+    );
+    let n = actions.len().clamp(1, MAX_REPEAT);
+    match actions.first() {
+        None | Some(Action::Stop) => "stop".to_string(),
+        Some(Action::MoveForward) => format!("move forward {} cm", 25 * n),
+        Some(Action::TurnLeft) => format!("turn left {} degrees", 15 * n),
+        Some(Action::TurnRight) => format!("turn right {} degrees", 15 * n),
+    }
+}
+
+/// The expert's next macro from `env`'s pose: the follower simulated on clones for up to 3
+/// identical primitives; `[Stop]` when it stops. Empty when the episode is already over.
+pub fn expert_macro(env: &Env, follower: &ShortestPathFollower) -> Vec<Action> {
+    expert_macro_state(env, follower).0
+}
+
+/// [`expert_macro`] plus the follower's state after executing exactly that macro (the state
+/// before the look-ahead call that ended the macro is restored, so the follower is as if it
+/// had only been asked at the poses it acted from).
+fn expert_macro_state(
+    env: &Env,
+    follower: &ShortestPathFollower,
+) -> (Vec<Action>, ShortestPathFollower) {
+    let mut env = env.clone();
+    let mut f = follower.clone();
+    let mut out: Vec<Action> = Vec::new();
+    while out.len() < MAX_REPEAT && !env.is_done() {
+        let before = f.clone();
+        let a = f.next_action(&env.pose());
+        if out.first().is_some_and(|&first| first != a) {
+            f = before;
+            break;
+        }
+        out.push(a);
+        if a == Action::Stop {
+            break;
+        }
+        match env.step(a) {
+            Ok(step) if step.collided => f.notify_collision(),
+            Ok(_) => {}
+            Err(_) => break, // unreachable: done was checked
+        }
+    }
+    (out, f)
+}
+
+/// Direction the geodesic shortest path leaves `pose` in, radians ([`Pose::heading`]
+/// convention), aimed like the follower: at the farthest of the next waypoints that the
+/// agent's disc can reach in a straight line. `pose.heading` at the goal or when the goal is
+/// unreachable (no preferred direction).
+pub fn desired_heading(field: &GeodesicField, pose: &Pose) -> f64 {
+    let p = pose.position;
+    let here = [p[0], p[2]];
+    let path: Vec<[f64; 2]> = field
+        .shortest_path(p)
+        .iter()
+        .map(|q| [q[0], q[2]])
+        .filter(|q| (q[0] - here[0]).powi(2) + (q[1] - here[1]).powi(2) > 1e-12)
+        .collect();
+    let Some(&first) = path.first() else {
+        return pose.heading;
+    };
+    let col = field.collider();
+    let t = path[..path.len().min(MAX_REPEAT + 1)]
+        .iter()
+        .rev()
+        .find(|q| col.segment_free(here, **q))
+        .copied()
+        .unwrap_or(first);
+    // Heading h faces [-sin h, -cos h] on the x-z plane.
+    (-(t[0] - here[0])).atan2(-(t[1] - here[1]))
+}
+
+fn random_macro(rng: &mut ChaCha8Rng) -> Vec<Action> {
+    let a = [Action::MoveForward, Action::TurnLeft, Action::TurnRight][rng.random_range(0..3)];
+    vec![a; rng.random_range(1..=MAX_REPEAT)]
+}
+
+/// Roll out `task`'s episode from its start (the task is reset), labelling every decision
+/// with the expert's macro and the oracle's texts (see the module doc). `renderer` must be
+/// built from the task's house. Errors (naming the episode) for a bad config or alignment,
+/// or a render failure.
+pub fn rollout(
+    task: &mut NavTask,
+    renderer: &Renderer,
+    cfg: &TrajectoryConfig,
+    episode_index: usize,
+    seed: u64,
+) -> Result<Trajectory> {
+    let episode_id = task.episode.episode_id.0.clone();
+    let data_err = |problem: String| ModelError::Data {
+        episode_id: episode_id.clone(),
+        problem,
+    };
+    cfg.validate(&episode_id)?;
+    episode_clauses(&task.episode)?;
+    task.reset()
+        .map_err(|e| data_err(format!("reset failed: {e}")))?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(episode_index as u64);
+    let noise = cfg.noise_levels[rng.random_range(0..cfg.noise_levels.len())];
+
+    let mut follower = task.follower();
+    let mut poses = vec![task.env.pose()];
+    let mut decisions = Vec::new();
+    let mut progress = 0;
+    while !task.env.is_done() && decisions.len() < cfg.max_decisions {
+        let pose = task.env.pose();
+        progress = progress_index(&task.episode, pose.position, progress);
+        let (expert, expert_follower) = expert_macro_state(&task.env, &follower);
+        let frame = renderer
+            .render_full(&pose, &cfg.oracle_camera)
+            .map_err(|e| data_err(format!("oracle render at {pose:?}: {e}")))?;
+        let input = OracleInput {
+            house: &task.house,
+            episode: &task.episode,
+            pose,
+            frame: &frame,
+            desired_heading: desired_heading(follower.field(), &pose),
+            distance_to_goal: task.distance_to_goal(),
+            progress_index: progress,
+        };
+        let oracle = oracle_texts(&input, &cfg.oracle);
+        let perturbed = noise > 0.0 && rng.random_bool(noise);
+        let executed = if perturbed {
+            random_macro(&mut rng)
+        } else {
+            expert.clone()
+        };
+        decisions.push(Decision {
+            pose_index: poses.len() - 1,
+            action_text: macro_text(&expert),
+            executed_text: macro_text(&executed),
+            oracle,
+        });
+        for &a in &executed {
+            if task.env.is_done() {
+                break;
+            }
+            task.env
+                .step(a)
+                .map_err(|e| data_err(format!("step {a:?}: {e}")))?;
+            poses.push(task.env.pose());
+        }
+        if perturbed {
+            // Replan from where the perturbation left the agent (also covers collisions).
+            follower.notify_collision();
+        } else {
+            // The clone saw the very same steps and collisions.
+            follower = expert_follower;
+        }
+    }
+    let success = task.env.stopped() && task.distance_to_goal() < NEAR_GOAL;
+    Ok(Trajectory {
+        episode_index,
+        episode_id: episode_id.clone(),
+        instruction: normalize_text(&task.episode.instruction.instruction_text),
+        poses,
+        decisions,
+        noise,
+        success,
+    })
+}
+
+/// Episodes with their houses and renderers (built once per scene) and shared goal fields:
+/// what [`rollouts`] draws tasks from.
+#[derive(Debug)]
+pub struct RolloutSource {
+    episodes: Vec<Episode>,
+    scenes: BTreeMap<String, (Arc<House>, Arc<Renderer>)>,
+    fields: GeodesicCache,
+    agent: AgentConfig,
+}
+
+impl RolloutSource {
+    /// A source over `episodes` (generated `gen/<seed>` scenes built with `house`) for the
+    /// agent `agent`; the error names the first episode whose scene cannot be built.
+    pub fn new(episodes: Vec<Episode>, agent: AgentConfig, house: &HouseConfig) -> Result<Self> {
+        let mut scenes = BTreeMap::new();
+        for ep in &episodes {
+            if scenes.contains_key(&ep.scene_id) {
+                continue;
+            }
+            let h =
+                house_for_episode_scene(&ep.scene_id, &ep.episode_id.0, house).map_err(|e| {
+                    ModelError::Data {
+                        episode_id: ep.episode_id.0.clone(),
+                        problem: e.to_string(),
+                    }
+                })?;
+            let renderer = Arc::new(Renderer::new(&h));
+            scenes.insert(ep.scene_id.clone(), (Arc::new(h), renderer));
+        }
+        Ok(RolloutSource {
+            episodes,
+            scenes,
+            fields: GeodesicCache::default(),
+            agent,
+        })
+    }
+
+    /// The episodes, in the given order.
+    pub fn episodes(&self) -> &[Episode] {
+        &self.episodes
+    }
+
+    /// The validated task of episode `index` and its scene's renderer.
+    pub fn task(&self, index: usize) -> Result<(NavTask, Arc<Renderer>)> {
+        let ep = self.episodes.get(index).ok_or_else(|| ModelError::Data {
+            episode_id: String::new(),
+            problem: format!(
+                "episode index {index} out of range 0..{}",
+                self.episodes.len()
+            ),
+        })?;
+        let data_err = |problem: String| ModelError::Data {
+            episode_id: ep.episode_id.0.clone(),
+            problem,
+        };
+        let (house, renderer) = self
+            .scenes
+            .get(&ep.scene_id)
+            .ok_or_else(|| data_err("scene not prepared".into()))?;
+        let task = NavTask::new(ep, house.clone(), self.agent, Some(&self.fields))
+            .map_err(|e| data_err(e.to_string()))?;
+        Ok((task, renderer.clone()))
+    }
+}
+
+/// [`rollout`] of each episode index in `indices`, in parallel (rayon), results in the
+/// order of `indices`; `progress(done)` is called from worker threads as episodes finish.
+/// Deterministic: each episode's randomness depends only on `(seed, index)`.
+pub fn rollouts(
+    source: &RolloutSource,
+    indices: &[usize],
+    cfg: &TrajectoryConfig,
+    seed: u64,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Vec<Trajectory>> {
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    indices
+        .par_iter()
+        .map(|&i| {
+            let (mut task, renderer) = source.task(i)?;
+            let t = rollout(&mut task, &renderer, cfg, i, seed)?;
+            progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+            Ok(t)
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn macro_texts() {
+        assert_eq!(macro_text(&[Action::Stop]), "stop");
+        assert_eq!(macro_text(&[Action::MoveForward; 3]), "move forward 75 cm");
+        assert_eq!(macro_text(&[Action::TurnLeft; 2]), "turn left 30 degrees");
+        assert_eq!(macro_text(&[Action::TurnRight]), "turn right 15 degrees");
+    }
+
+    #[test]
+    fn random_macros_are_non_stop_and_cover_all_nine() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let mut seen = std::collections::BTreeSet::new();
+        for _ in 0..500 {
+            let m = random_macro(&mut rng);
+            assert!(!m.contains(&Action::Stop));
+            seen.insert(macro_text(&m));
+        }
+        assert_eq!(seen.len(), 9);
+    }
+}
