@@ -1,0 +1,24 @@
+//! # adanav-report: the AdaNav study report
+//!
+//! Turns evaluation records ([`adanav_eval::EpisodeRecord`]) into what the paper shows:
+//! results tables in the layout of Table 5 ([`results`]), the analyses behind Fig. 3,
+//! Fig. 4 and Table 4 ([`analytics`]), their PNG plots ([`plots`]) and an animated GIF of
+//! an episode with the egocentric view, the top-down map and the reasoning text ([`gif`]).
+//! All text is drawn in the shipped DejaVu Sans font ([`font`]); every file is written
+//! atomically.
+#![deny(missing_docs)]
+
+pub mod analytics;
+pub mod error;
+pub mod font;
+pub mod results;
+
+pub use analytics::{
+    entropy_by_step, hard_trigger_share, mode_by_step, random_matched_rate,
+    reasoning_steps_histogram, EntropyCurves, HardBin, HardShare, ModeBin, StepStat,
+};
+pub use error::{ReportError, Result};
+pub use results::{
+    read_results_json, render_md, write_results_json, write_results_md, Comparison, Metric,
+    PlotRef, StudyReport, Table, VariantResult, RESULTS_JSON, RESULTS_MD,
+};
