@@ -2,8 +2,25 @@
 //! instruction, its own RGB frames and its own reasoning texts, and writes NaVILA-style
 //! action text or reasoning text in a mode.
 //!
-//! - [`oracle`]: reasoning texts built from simulator ground truth (training targets only);
-//! - [`trajectory`]: expert rollouts with DAgger-style perturbations, labelled by the oracle.
+//! Data flow: [`trajectory`] rolls out the shortest-path expert with DAgger-style
+//! perturbations and labels every decision with the expert's action text and the
+//! [`oracle`]'s reasoning texts; pretraining teaches [`vla::Vla`] (encoder [`vision`],
+//! decoder [`transformer`], words from [`tokenizer`]) to write them; at inference the
+//! model sees only its RGB frames and its own generated texts.
 
+pub mod checkpoint;
+pub mod config;
+pub mod model;
 pub mod oracle;
+pub mod prompt;
+pub mod tokenizer;
 pub mod trajectory;
+pub mod transformer;
+pub mod vision;
+pub mod vla;
+
+pub use checkpoint::{load_checkpoint, save_checkpoint, LoadedVla};
+pub use config::VlaConfig;
+pub use model::{EmbeddedModel, GenerationConfig};
+pub use tokenizer::VlaTokenizer;
+pub use vla::Vla;

@@ -1,0 +1,179 @@
+//! Embedded-model checkpoints: a directory with `model.safetensors` (weights),
+//! `config.json` (architecture + how it was trained) and `tokenizer.json`, written
+//! atomically file by file (weights last-but-one, config last, so a directory with a
+//! config always has the weights it describes).
+//!
+//! Weights are initialised from our own seeded RNG (candle's CPU RNG cannot be seeded), so
+//! the same seed gives the same initial model bit for bit.
+
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use candle_nn::VarMap;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::config::VlaConfig;
+use super::tokenizer::VlaTokenizer;
+use super::vla::Vla;
+use crate::error::{ModelError, Result};
+
+/// Weights file of a checkpoint.
+pub const WEIGHTS_FILE: &str = "model.safetensors";
+/// Config file of a checkpoint.
+pub const CONFIG_FILE: &str = "config.json";
+/// Tokenizer file of a checkpoint.
+pub const TOKENIZER_FILE: &str = "tokenizer.json";
+
+/// `config.json`: the architecture and a free-form record of how the weights were made.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointConfig {
+    /// Architecture and context sizes.
+    pub model: VlaConfig,
+    /// How the weights were produced (command, seed, data, time); free-form.
+    #[serde(default)]
+    pub training: serde_json::Value,
+}
+
+/// A network with its variables and tokenizer.
+pub struct LoadedVla {
+    /// The network.
+    pub vla: Vla,
+    /// Its variables (for training and saving).
+    pub varmap: VarMap,
+    /// The tokenizer.
+    pub tokenizer: VlaTokenizer,
+    /// The checkpoint config.
+    pub config: CheckpointConfig,
+}
+
+impl std::fmt::Debug for LoadedVla {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LoadedVla")
+            .field("config", &self.config)
+            .field("tokenizer", &self.tokenizer)
+            .finish_non_exhaustive()
+    }
+}
+
+fn ck_err(path: &Path, problem: impl std::fmt::Display) -> ModelError {
+    ModelError::Checkpoint {
+        path: path.to_path_buf(),
+        problem: problem.to_string(),
+    }
+}
+
+fn normal(rng: &mut ChaCha8Rng, std: f64) -> f32 {
+    let u1: f64 = rng.random::<f64>().max(1e-12);
+    let u2: f64 = rng.random();
+    ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos() * std) as f32
+}
+
+/// Re-initialises every variable from `seed`: embeddings N(0, 0.02); layer norms 1 / 0;
+/// biases 0; other weights U(-1/sqrt(fan_in), 1/sqrt(fan_in)) (candle's default scale).
+/// Variables are visited in name order, so the result depends only on the seed.
+pub fn init_weights(varmap: &VarMap, seed: u64) -> Result<()> {
+    let data = varmap
+        .data()
+        .lock()
+        .map_err(|_| ModelError::Tensor("variable map lock poisoned".into()))?;
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    for name in names {
+        let var = &data[name];
+        let dims = var.dims().to_vec();
+        let n: usize = dims.iter().product();
+        let leaf = name.rsplit('.').next().unwrap_or(name);
+        let is_norm = name.contains("ln");
+        let values: Vec<f32> = if is_norm && leaf == "weight" {
+            vec![1.0; n]
+        } else if leaf == "bias" {
+            vec![0.0; n]
+        } else if leaf == "weight" {
+            let fan_in: usize = dims.iter().skip(1).product::<usize>().max(1);
+            let b = 1.0 / (fan_in as f64).sqrt();
+            (0..n).map(|_| rng.random_range(-b..b) as f32).collect()
+        } else {
+            (0..n).map(|_| normal(&mut rng, 0.02)).collect()
+        };
+        let t = Tensor::from_vec(values, dims.as_slice(), var.device())?;
+        var.set(&t)?;
+    }
+    Ok(())
+}
+
+/// A randomly initialised network (deterministic in `seed`).
+pub fn init_random(
+    cfg: &VlaConfig,
+    tokenizer: VlaTokenizer,
+    seed: u64,
+    training: serde_json::Value,
+) -> Result<LoadedVla> {
+    let varmap = VarMap::new();
+    let vla = Vla::new(cfg, tokenizer.vocab_size(), &varmap, &Device::Cpu)?;
+    init_weights(&varmap, seed)?;
+    Ok(LoadedVla {
+        vla,
+        varmap,
+        tokenizer,
+        config: CheckpointConfig {
+            model: cfg.clone(),
+            training,
+        },
+    })
+}
+
+/// Writes a checkpoint directory (created if needed).
+pub fn save_checkpoint(dir: &Path, model: &LoadedVla) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| ck_err(dir, format!("cannot create: {e}")))?;
+    model.tokenizer.save(&dir.join(TOKENIZER_FILE))?;
+    let weights = dir.join(WEIGHTS_FILE);
+    let tmp: PathBuf = dir.join(format!("{WEIGHTS_FILE}.tmp"));
+    model
+        .varmap
+        .save(&tmp)
+        .map_err(|e| ck_err(&tmp, format!("cannot write the weights: {e}")))?;
+    std::fs::rename(&tmp, &weights).map_err(|e| ck_err(&weights, e))?;
+    let json = serde_json::to_string_pretty(&model.config).map_err(|e| ck_err(dir, e))?;
+    adanav_sim::write_atomic(&dir.join(CONFIG_FILE), json.as_bytes())
+        .map_err(|e| ck_err(&dir.join(CONFIG_FILE), e))
+}
+
+/// Reads a checkpoint directory. Errors name the file and say what is wrong.
+pub fn load_checkpoint(dir: &Path) -> Result<LoadedVla> {
+    let cfg_path = dir.join(CONFIG_FILE);
+    let text = std::fs::read_to_string(&cfg_path).map_err(|e| {
+        ck_err(
+            &cfg_path,
+            format!("cannot read ({e}); is this an embedded-model checkpoint directory (made by `adanav pretrain`)?"),
+        )
+    })?;
+    let config: CheckpointConfig =
+        serde_json::from_str(&text).map_err(|e| ck_err(&cfg_path, format!("bad config: {e}")))?;
+    let tokenizer = VlaTokenizer::load(&dir.join(TOKENIZER_FILE))?;
+    let mut varmap = VarMap::new();
+    let vla = Vla::new(
+        &config.model,
+        tokenizer.vocab_size(),
+        &varmap,
+        &Device::Cpu,
+    )?;
+    let weights = dir.join(WEIGHTS_FILE);
+    if !weights.is_file() {
+        return Err(ck_err(&weights, "missing"));
+    }
+    varmap.load(&weights).map_err(|e| {
+        ck_err(
+            &weights,
+            format!("does not match config.json / tokenizer.json: {e}"),
+        )
+    })?;
+    Ok(LoadedVla {
+        vla,
+        varmap,
+        tokenizer,
+        config,
+    })
+}

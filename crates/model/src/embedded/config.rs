@@ -1,0 +1,149 @@
+//! The embedded model's architecture and context settings (saved as `config.json` in every
+//! checkpoint, so a checkpoint always loads with the shapes it was trained with).
+//!
+//! The context layout follows the NaVid / NaVILA recipe scaled down: few visual tokens per
+//! history frame, more for the current frame (NaVid: 4 and 64; here 4 and 16), and a
+//! longer frame history for reasoning calls than for action calls (a reasoning call
+//! summarises the video so far; an action call looks at the last few frames).
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ModelError, Result};
+
+/// Architecture and context sizes of the embedded VLA.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct VlaConfig {
+    /// Width of the model's RGB input, pixels (default 64).
+    pub image_width: u32,
+    /// Height of the model's RGB input, pixels (default 64).
+    pub image_height: u32,
+    /// Horizontal field of view of the camera the model was trained with, degrees (90).
+    pub hfov_deg: f64,
+    /// Output channels of the three stride-2 convolutions (default [16, 32, 64]).
+    pub conv_channels: [usize; 3],
+    /// Transformer width (default 128).
+    pub d_model: usize,
+    /// Decoder layers (default 3).
+    pub n_layers: usize,
+    /// Attention heads (default 4).
+    pub n_heads: usize,
+    /// MLP hidden width as a multiple of `d_model` (default 4).
+    pub mlp_ratio: usize,
+    /// Longest sequence (prompt + generated tokens) the position table covers (default 384).
+    pub max_seq: usize,
+    /// Visual tokens of the current frame: a `g x g` grid with `g = current_grid` (4 -> 16).
+    pub current_grid: usize,
+    /// Visual tokens of a history frame: a `g x g` grid (2 -> 4).
+    pub history_grid: usize,
+    /// History frames an action call reads: the last N frames before the current one (4).
+    pub action_history: usize,
+    /// History frames a reasoning call reads: N frames sampled evenly over the whole
+    /// episode so far (12).
+    pub reason_history: usize,
+    /// Most tokens an action text may decode, EOS included (default 6).
+    pub max_action_tokens: usize,
+    /// Most tokens a reasoning text may decode, EOS included (default 48).
+    pub max_reason_tokens: usize,
+    /// Most instruction tokens kept (longer instructions are cut at the end; default 160).
+    pub max_instruction_tokens: usize,
+}
+
+impl Default for VlaConfig {
+    fn default() -> Self {
+        VlaConfig {
+            image_width: 64,
+            image_height: 64,
+            hfov_deg: 90.0,
+            conv_channels: [16, 32, 64],
+            d_model: 128,
+            n_layers: 3,
+            n_heads: 4,
+            mlp_ratio: 4,
+            max_seq: 384,
+            current_grid: 4,
+            history_grid: 2,
+            action_history: 4,
+            reason_history: 12,
+            max_action_tokens: 6,
+            max_reason_tokens: 48,
+            max_instruction_tokens: 160,
+        }
+    }
+}
+
+impl VlaConfig {
+    /// A tiny configuration for tests (random weights load and run in milliseconds).
+    pub fn tiny() -> VlaConfig {
+        VlaConfig {
+            image_width: 32,
+            image_height: 32,
+            conv_channels: [4, 8, 8],
+            d_model: 16,
+            n_layers: 2,
+            n_heads: 2,
+            mlp_ratio: 2,
+            max_seq: 512,
+            action_history: 2,
+            reason_history: 4,
+            max_reason_tokens: 12,
+            ..VlaConfig::default()
+        }
+    }
+
+    /// Visual tokens of the current frame.
+    pub fn current_tokens(&self) -> usize {
+        self.current_grid * self.current_grid
+    }
+
+    /// Visual tokens of one history frame.
+    pub fn history_tokens(&self) -> usize {
+        self.history_grid * self.history_grid
+    }
+
+    /// Checks the shapes fit together.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |field: &'static str, problem: String| Err(ModelError::Config { field, problem });
+        if self.d_model == 0 || self.n_heads == 0 || self.d_model % self.n_heads != 0 {
+            return bad(
+                "d_model",
+                format!(
+                    "{} must be a positive multiple of n_heads = {}",
+                    self.d_model, self.n_heads
+                ),
+            );
+        }
+        // Three stride-2 convolutions: the feature map is image / 8 on each side.
+        let (fw, fh) = (self.image_width / 8, self.image_height / 8);
+        if self.image_width % 8 != 0 || self.image_height % 8 != 0 || fw == 0 || fh == 0 {
+            return bad(
+                "image_width",
+                format!(
+                    "{}x{} must be positive multiples of 8",
+                    self.image_width, self.image_height
+                ),
+            );
+        }
+        for (field, g) in [
+            ("current_grid", self.current_grid),
+            ("history_grid", self.history_grid),
+        ] {
+            if g == 0 || fw as usize % g != 0 || fh as usize % g != 0 {
+                return bad(
+                    field,
+                    format!("{g} must divide the {fw}x{fh} feature map (image / 8)"),
+                );
+            }
+        }
+        if self.n_layers == 0 || self.mlp_ratio == 0 {
+            return bad("n_layers", "n_layers and mlp_ratio must be positive".into());
+        }
+        if self.max_action_tokens == 0 || self.max_reason_tokens == 0 {
+            return bad(
+                "max_action_tokens",
+                "max_action_tokens and max_reason_tokens must be positive".into(),
+            );
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,399 @@
+//! The embedded VLA as an [`adanav::NavModel`]: per episode slot it keeps the instruction
+//! tokens, the visual tokens of every frame seen (encoded once, when the frame arrives),
+//! and the reasoning memory; `act` writes an action text from the last few frames,
+//! `reason` writes a reasoning text from frames sampled over the whole episode and keeps
+//! it in the memory, where every later call reads it.
+//!
+//! The action entropy is exact: every generated token's full-vocabulary logits are
+//! returned (`TokenDistributions::FullLogits`) for the action text's tokens (EOS
+//! excluded). Decoding is greedy unless a temperature is set, in which case each slot
+//! samples from its rollout seed. Slots run in parallel on the rayon pool.
+
+use std::time::Instant;
+
+use adanav::{
+    ActOutput, ActRequest, EpisodeStart, FeatureDims, NavModel, ReasonOutput, ReasonRequest,
+    TokenDistributions,
+};
+use candle_core::{IndexOp, Tensor};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::checkpoint::LoadedVla;
+use super::prompt::{build_prompt, history_indices, FrameRef, Memory, Task};
+use super::vision::FrameTokens;
+use crate::error::{ModelError, Result};
+use crate::parse::{parse_action, ParserConfig};
+use crate::sim_env::RgbFrame;
+
+/// Decoding settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GenerationConfig {
+    /// Sampling temperature; 0 = greedy (default 0, as NaVILA / NaVid evaluate).
+    pub temperature: f64,
+}
+
+impl Default for GenerationConfig {
+    fn default() -> Self {
+        GenerationConfig { temperature: 0.0 }
+    }
+}
+
+#[derive(Debug)]
+struct CachedFrame {
+    /// History tokens `[history_tokens, d]`.
+    hist: Tensor,
+    step: usize,
+}
+
+#[derive(Debug)]
+struct Slot {
+    episode_id: String,
+    instruction: Vec<u32>,
+    instr_features: Vec<f32>,
+    frames: Vec<CachedFrame>,
+    /// Current-frame tokens of the newest frame, `[1, current_tokens, d]`.
+    current: Option<Tensor>,
+    obs_features: Vec<f32>,
+    memory: Memory,
+    /// A reasoning call happened since the last act: the next act re-decides at the same
+    /// step (the agent's act -> reason -> act), so its frame is already in the history.
+    reasoned: bool,
+    rng: ChaCha8Rng,
+    active: bool,
+}
+
+/// The embedded model.
+#[derive(Debug)]
+pub struct EmbeddedModel {
+    net: LoadedVla,
+    parser: ParserConfig,
+    gen: GenerationConfig,
+    slots: Vec<Slot>,
+}
+
+fn core_err(call: &'static str, episode_id: &str, e: ModelError) -> adanav::CoreError {
+    e.into_core(call, episode_id)
+}
+
+impl EmbeddedModel {
+    /// Wraps a loaded network; `parser` turns its action texts into primitives.
+    pub fn new(net: LoadedVla, parser: ParserConfig, gen: GenerationConfig) -> EmbeddedModel {
+        EmbeddedModel {
+            net,
+            parser,
+            gen,
+            slots: Vec::new(),
+        }
+    }
+
+    /// The network.
+    pub fn net(&self) -> &LoadedVla {
+        &self.net
+    }
+
+    /// The reasoning memory of a slot as text (mode, text), for tests and reports.
+    pub fn memory_texts(&self, slot: usize) -> Result<Vec<(adanav_eval::ReasoningMode, String)>> {
+        let s = self
+            .slots
+            .get(slot)
+            .ok_or_else(|| ModelError::Tensor(format!("no slot {slot}")))?;
+        let mut out = Vec::new();
+        for m in adanav_eval::ReasoningMode::ALL {
+            if let Some(ids) = s.memory.get(m) {
+                out.push((m, self.net.tokenizer.decode(ids)?));
+            }
+        }
+        Ok(out)
+    }
+
+    /// Encodes a frame and appends it to the slot's history as the newest frame.
+    fn push_frame(net: &LoadedVla, slot: &mut Slot, frame: &RgbFrame) -> Result<()> {
+        let vla = &net.vla;
+        let px = vla.vision().pixels(&[frame], vla.device())?;
+        let tok = vla.vision().forward(&px)?;
+        let step = slot.frames.len();
+        slot.frames.push(CachedFrame {
+            hist: tok.history.i(0)?,
+            step,
+        });
+        slot.obs_features = tok.current.i(0)?.mean(0)?.to_vec1::<f32>()?;
+        slot.current = Some(tok.current);
+        Ok(())
+    }
+
+    /// Runs one call for one slot: the generated ids and per-token logits.
+    fn call(
+        net: &LoadedVla,
+        gen: GenerationConfig,
+        slot: &mut Slot,
+        task: Task,
+    ) -> Result<(Vec<u32>, Vec<Vec<f32>>)> {
+        let vla = &net.vla;
+        let cfg = vla.config();
+        let special = net.tokenizer.special();
+        let current = slot
+            .current
+            .clone()
+            .ok_or_else(|| ModelError::Tensor("a call before any frame was seen".into()))?;
+        let n_prev = slot.frames.len().saturating_sub(1);
+        let idx = history_indices(cfg, task, n_prev);
+        let (hist_tokens, refs): (Tensor, Vec<FrameRef>) = if idx.is_empty() {
+            let d = cfg.d_model;
+            (
+                Tensor::zeros((0, cfg.history_tokens(), d), candle_core::DType::F32, vla.device())?,
+                Vec::new(),
+            )
+        } else {
+            let hs: Vec<&Tensor> = idx.iter().map(|&i| &slot.frames[i].hist).collect();
+            let refs = idx
+                .iter()
+                .enumerate()
+                .map(|(k, &i)| FrameRef {
+                    frame: k,
+                    step: slot.frames[i].step,
+                })
+                .collect();
+            (Tensor::stack(&hs, 0)?, refs)
+        };
+        let now = FrameRef {
+            frame: 0,
+            step: slot.frames.len().saturating_sub(1),
+        };
+        let prompt = build_prompt(special, &slot.instruction, &slot.memory, &refs, now, task);
+        let frames = FrameTokens {
+            current,
+            history: hist_tokens,
+        };
+        let max = match task {
+            Task::Act => cfg.max_action_tokens,
+            Task::Reason(_) => cfg.max_reason_tokens,
+        };
+        let temperature = gen.temperature;
+        let rng = &mut slot.rng;
+        let mut pick = |logits: &[f32]| -> u32 {
+            if temperature <= 0.0 {
+                argmax(logits)
+            } else {
+                sample(logits, temperature, rng)
+            }
+        };
+        vla.generate(&prompt, Some(&frames), special.eos, max, &mut pick)
+    }
+}
+
+fn argmax(v: &[f32]) -> u32 {
+    let mut best = 0;
+    for (i, &x) in v.iter().enumerate() {
+        if x > v[best] {
+            best = i;
+        }
+    }
+    best as u32
+}
+
+fn sample(logits: &[f32], temperature: f64, rng: &mut ChaCha8Rng) -> u32 {
+    let m = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max) as f64;
+    let w: Vec<f64> = logits
+        .iter()
+        .map(|&l| ((l as f64 - m) / temperature).exp())
+        .collect();
+    let total: f64 = w.iter().sum();
+    let mut u = rng.random::<f64>() * total;
+    for (i, x) in w.iter().enumerate() {
+        u -= x;
+        if u <= 0.0 {
+            return i as u32;
+        }
+    }
+    (w.len() - 1) as u32
+}
+
+impl NavModel for EmbeddedModel {
+    type Obs = RgbFrame;
+
+    fn feature_dims(&self) -> FeatureDims {
+        let d = self.net.vla.config().d_model;
+        FeatureDims { obs: d, instr: d }
+    }
+
+    fn begin(&mut self, episodes: &[EpisodeStart]) -> adanav::Result<()> {
+        let cfg = self.net.vla.config().clone();
+        self.slots.clear();
+        for e in episodes {
+            let mut ids = self
+                .net
+                .tokenizer
+                .encode(&e.instruction)
+                .map_err(|err| core_err("begin", &e.episode_id, err))?;
+            ids.truncate(cfg.max_instruction_tokens);
+            let instr_features = if ids.is_empty() {
+                vec![0.0; cfg.d_model]
+            } else {
+                self.net
+                    .vla
+                    .embed_tokens(&ids)
+                    .and_then(|t| Ok(t.mean(0)?.to_vec1::<f32>()?))
+                    .map_err(|err| core_err("begin", &e.episode_id, err))?
+            };
+            self.slots.push(Slot {
+                episode_id: e.episode_id.clone(),
+                instruction: ids,
+                instr_features,
+                frames: Vec::new(),
+                current: None,
+                obs_features: vec![0.0; cfg.d_model],
+                memory: Memory::default(),
+                reasoned: false,
+                rng: ChaCha8Rng::seed_from_u64(e.seed),
+                active: true,
+            });
+        }
+        Ok(())
+    }
+
+    fn act(&mut self, requests: &[ActRequest<'_, RgbFrame>]) -> adanav::Result<Vec<ActOutput>> {
+        let net = &self.net;
+        let gen = self.gen;
+        let parser = &self.parser;
+        let mut order: Vec<(usize, &RgbFrame, usize)> = requests
+            .iter()
+            .enumerate()
+            .map(|(k, r)| (r.slot, r.obs, k))
+            .collect();
+        order.sort_by_key(|o| o.0);
+        if order.windows(2).any(|w| w[0].0 == w[1].0) {
+            return Err(adanav::CoreError::config("act", "a slot was requested twice in one call"));
+        }
+        if let Some(o) = order.iter().find(|o| o.0 >= self.slots.len()) {
+            return Err(adanav::CoreError::config("act", format!("no slot {}", o.0)));
+        }
+        // Pair each requested slot with its request (slots are disjoint: parallel safe).
+        let mut work: Vec<(&mut Slot, &RgbFrame, usize)> = Vec::with_capacity(order.len());
+        let mut it = order.into_iter().peekable();
+        for (i, s) in self.slots.iter_mut().enumerate() {
+            if let Some(&(slot, obs, k)) = it.peek() {
+                if slot == i {
+                    work.push((s, obs, k));
+                    it.next();
+                }
+            }
+        }
+        let results: Vec<(usize, adanav::Result<ActOutput>)> = work
+            .into_par_iter()
+            .map(|(slot, obs, k)| {
+                let t0 = Instant::now();
+                let eid = slot.episode_id.clone();
+                let mut run = || -> Result<ActOutput> {
+                    if slot.reasoned {
+                        slot.reasoned = false;
+                    } else {
+                        Self::push_frame(net, slot, obs)?;
+                    }
+                    let (ids, logits) = Self::call(net, gen, slot, Task::Act)?;
+                    let text = net.tokenizer.decode(&ids)?;
+                    let parsed = parse_action(&text, parser);
+                    let dists: Vec<Vec<f32>> = logits.into_iter().take(ids.len().max(1)).collect();
+                    Ok(ActOutput {
+                        actions: if parsed.failed { Vec::new() } else { parsed.actions },
+                        text,
+                        distributions: TokenDistributions::FullLogits(dists),
+                        obs_features: slot.obs_features.clone(),
+                        instr_features: slot.instr_features.clone(),
+                        tokens: (ids.len() + 1) as u32,
+                        wall_ms: t0.elapsed().as_secs_f64() * 1e3,
+                    })
+                };
+                let out = run().map_err(|e| core_err("act", &eid, e));
+                (k, out)
+            })
+            .collect();
+        let mut outs: Vec<Option<ActOutput>> = (0..requests.len()).map(|_| None).collect();
+        for (k, r) in results {
+            outs[k] = Some(r?);
+        }
+        outs.into_iter()
+            .map(|o| o.ok_or_else(|| adanav::CoreError::config("act", "a request got no output")))
+            .collect()
+    }
+
+    fn reason(&mut self, requests: &[ReasonRequest]) -> adanav::Result<Vec<ReasonOutput>> {
+        let net = &self.net;
+        let gen = self.gen;
+        let mut order: Vec<(usize, adanav_eval::ReasoningMode, usize)> = requests
+            .iter()
+            .enumerate()
+            .map(|(k, r)| (r.slot, r.mode, k))
+            .collect();
+        order.sort_by_key(|o| o.0);
+        if order.windows(2).any(|w| w[0].0 == w[1].0) {
+            return Err(adanav::CoreError::config("reason", "a slot was requested twice in one call"));
+        }
+        if let Some(o) = order.iter().find(|o| o.0 >= self.slots.len()) {
+            return Err(adanav::CoreError::config("reason", format!("no slot {}", o.0)));
+        }
+        let mut work = Vec::with_capacity(order.len());
+        let mut it = order.into_iter().peekable();
+        for (i, s) in self.slots.iter_mut().enumerate() {
+            if let Some(&(slot, mode, k)) = it.peek() {
+                if slot == i {
+                    work.push((s, mode, k));
+                    it.next();
+                }
+            }
+        }
+        let results: Vec<(usize, adanav::Result<ReasonOutput>)> = work
+            .into_par_iter()
+            .map(|(slot, mode, k)| {
+                let t0 = Instant::now();
+                let eid = slot.episode_id.clone();
+                let mut run = || -> Result<ReasonOutput> {
+                    let (ids, _) = Self::call(net, gen, slot, Task::Reason(mode))?;
+                    let text = net.tokenizer.decode(&ids)?;
+                    let tokens = (ids.len() + 1) as u32;
+                    slot.memory.set(mode, ids);
+                    slot.reasoned = true;
+                    Ok(ReasonOutput {
+                        text,
+                        tokens,
+                        wall_ms: t0.elapsed().as_secs_f64() * 1e3,
+                    })
+                };
+                let out = run().map_err(|e| core_err("reason", &eid, e));
+                (k, out)
+            })
+            .collect();
+        let mut outs: Vec<Option<ReasonOutput>> = (0..requests.len()).map(|_| None).collect();
+        for (k, r) in results {
+            outs[k] = Some(r?);
+        }
+        outs.into_iter()
+            .map(|o| o.ok_or_else(|| adanav::CoreError::config("reason", "a request got no output")))
+            .collect()
+    }
+
+    fn observe(&mut self, slot: usize, obs: &RgbFrame) -> adanav::Result<()> {
+        let net = &self.net;
+        let s = self
+            .slots
+            .get_mut(slot)
+            .ok_or_else(|| adanav::CoreError::config("observe", format!("no slot {slot}")))?;
+        s.reasoned = false;
+        Self::push_frame(net, s, obs).map_err(|e| core_err("observe", &s.episode_id, e))
+    }
+
+    fn end(&mut self, slots: &[usize]) -> adanav::Result<()> {
+        for &i in slots {
+            if let Some(s) = self.slots.get_mut(i) {
+                // Drop the cached tensors; the slot is reused only after `begin`.
+                s.frames.clear();
+                s.current = None;
+                s.active = false;
+            }
+        }
+        Ok(())
+    }
+}

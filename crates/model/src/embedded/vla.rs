@@ -1,0 +1,341 @@
+//! The embedded vision-language-action network: token embeddings (tied with the output
+//! head), the frame encoder, learned position / time / history-slot embeddings and the
+//! causal decoder, plus the prompt layout every call uses:
+//!
+//! ```text
+//! <bos> instruction <mem> (<mode> reasoning text)* <hist> history frames <img> current frame <task> output <eos>
+//! ```
+//!
+//! `<task>` is `<act>` for an action call or the mode token for a reasoning call. History
+//! frames carry 4 visual tokens each, the current frame 16; every visual token gets the
+//! embedding of its frame's time bucket (env step / 4) and history tokens that of their
+//! recency slot (0 = most recent). The same layout serves training (teacher forcing over a
+//! padded batch) and inference (prefill, then cached decoding).
+
+use candle_core::{DType, Device, IndexOp, Tensor, D};
+use candle_nn::{VarBuilder, VarMap};
+
+use super::config::VlaConfig;
+use super::transformer::{Decoder, KvCache};
+use super::vision::{FrameEncoder, FrameTokens};
+use crate::error::{ModelError, Result};
+
+/// Time buckets of the time embedding (frame step / [`TIME_BUCKET_STEPS`], capped).
+pub const TIME_BUCKETS: usize = 64;
+/// Env steps per time bucket.
+pub const TIME_BUCKET_STEPS: usize = 4;
+
+/// The time bucket of a frame taken at env step `step`.
+pub fn time_bucket(step: usize) -> usize {
+    (step / TIME_BUCKET_STEPS).min(TIME_BUCKETS - 1)
+}
+
+/// One piece of a prompt.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Piece {
+    /// Text token ids.
+    Text(Vec<u32>),
+    /// The current-frame tokens of frame `frame` (an index into the call's frame batch).
+    Current {
+        /// Frame index in the batch.
+        frame: usize,
+        /// Env step the frame was taken at.
+        step: usize,
+    },
+    /// The history tokens of frame `frame` at recency slot `slot` (0 = most recent).
+    History {
+        /// Frame index in the batch.
+        frame: usize,
+        /// Env step the frame was taken at.
+        step: usize,
+        /// Recency slot.
+        slot: usize,
+    },
+}
+
+/// A sequence as pieces.
+pub type Sequence = Vec<Piece>;
+
+/// The network.
+#[derive(Debug)]
+pub struct Vla {
+    cfg: VlaConfig,
+    vocab: usize,
+    tok_emb: Tensor,
+    pos_emb: Tensor,
+    time_emb: Tensor,
+    slot_emb: Tensor,
+    vision: FrameEncoder,
+    decoder: Decoder,
+    device: Device,
+}
+
+impl Vla {
+    /// Builds the network over the variables of `varmap` (created, randomly initialised,
+    /// when absent: load weights into the varmap afterwards to restore a checkpoint).
+    pub fn new(cfg: &VlaConfig, vocab: usize, varmap: &VarMap, device: &Device) -> Result<Vla> {
+        cfg.validate()?;
+        let vb = VarBuilder::from_varmap(varmap, DType::F32, device);
+        let d = cfg.d_model;
+        let small = candle_nn::Init::Randn {
+            mean: 0.0,
+            stdev: 0.02,
+        };
+        let slots = cfg.action_history.max(cfg.reason_history) + 1;
+        Ok(Vla {
+            cfg: cfg.clone(),
+            vocab,
+            tok_emb: vb.get_with_hints((vocab, d), "tok_emb", small)?,
+            pos_emb: vb.get_with_hints((cfg.max_seq, d), "pos_emb", small)?,
+            // Row 0 of the time / slot tables is the "text token" row.
+            time_emb: vb.get_with_hints((TIME_BUCKETS + 1, d), "time_emb", small)?,
+            slot_emb: vb.get_with_hints((slots + 1, d), "slot_emb", small)?,
+            vision: FrameEncoder::new(cfg, vb.pp("vision"))?,
+            decoder: Decoder::new(
+                d,
+                cfg.n_layers,
+                cfg.n_heads,
+                cfg.mlp_ratio,
+                vb.pp("decoder"),
+            )?,
+            device: device.clone(),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &VlaConfig {
+        &self.cfg
+    }
+
+    /// Vocabulary size.
+    pub fn vocab(&self) -> usize {
+        self.vocab
+    }
+
+    /// The device.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// The frame encoder.
+    pub fn vision(&self) -> &FrameEncoder {
+        &self.vision
+    }
+
+    /// Token embeddings of `ids`, `[n, d]`.
+    pub fn embed_tokens(&self, ids: &[u32]) -> Result<Tensor> {
+        let idx = Tensor::new(ids, &self.device)?;
+        Ok(self.tok_emb.index_select(&idx, 0)?)
+    }
+
+    /// Positions of `seq` once expanded.
+    pub fn seq_len(&self, seq: &Sequence) -> usize {
+        let (cur, hist) = (self.cfg.current_tokens(), self.cfg.history_tokens());
+        seq.iter()
+            .map(|p| match p {
+                Piece::Text(ids) => ids.len(),
+                Piece::Current { .. } => cur,
+                Piece::History { .. } => hist,
+            })
+            .sum()
+    }
+
+    /// Embeds a batch of sequences (right-padded with `pad` to the longest, which is
+    /// harmless under the causal mask) into `[B, T, d]` with positions from `offset`.
+    /// `frames` holds the visual tokens the pieces index.
+    pub fn embed(
+        &self,
+        seqs: &[Sequence],
+        frames: Option<&FrameTokens>,
+        pad: u32,
+        offset: usize,
+    ) -> Result<Tensor> {
+        let (cur_n, hist_n) = (self.cfg.current_tokens(), self.cfg.history_tokens());
+        let n_cur = frames.map(|f| f.current.dim(0)).transpose()?.unwrap_or(0);
+        let n_hist = frames.map(|f| f.history.dim(0)).transpose()?.unwrap_or(0);
+        // Pool rows: [vocab | current-frame tokens | history-frame tokens].
+        let cur_base = self.vocab;
+        let hist_base = cur_base + n_cur * cur_n;
+        let t_max = seqs.iter().map(|s| self.seq_len(s)).max().unwrap_or(0);
+        if offset + t_max > self.cfg.max_seq {
+            return Err(ModelError::Config {
+                field: "max_seq",
+                problem: format!(
+                    "a sequence of {} positions exceeds max_seq = {}: shorten the instruction or the reasoning memory",
+                    offset + t_max,
+                    self.cfg.max_seq
+                ),
+            });
+        }
+        let total = seqs.len() * t_max;
+        let mut pool_idx = Vec::with_capacity(total);
+        let mut time_idx = Vec::with_capacity(total);
+        let mut slot_idx = Vec::with_capacity(total);
+        let check = |frame: usize, n: usize| -> Result<()> {
+            if frame >= n {
+                return Err(ModelError::Tensor(format!(
+                    "piece references frame {frame} of a batch of {n}"
+                )));
+            }
+            Ok(())
+        };
+        for s in seqs {
+            let mut len = 0;
+            for p in s {
+                match p {
+                    Piece::Text(ids) => {
+                        for &id in ids {
+                            if id as usize >= self.vocab {
+                                return Err(ModelError::Tokenizer(format!(
+                                    "token id {id} outside the vocabulary of {}",
+                                    self.vocab
+                                )));
+                            }
+                            pool_idx.push(id);
+                            time_idx.push(0u32);
+                            slot_idx.push(0u32);
+                        }
+                        len += ids.len();
+                    }
+                    Piece::Current { frame, step } => {
+                        check(*frame, n_cur)?;
+                        for j in 0..cur_n {
+                            pool_idx.push((cur_base + frame * cur_n + j) as u32);
+                            time_idx.push(1 + time_bucket(*step) as u32);
+                            slot_idx.push(0);
+                        }
+                        len += cur_n;
+                    }
+                    Piece::History { frame, step, slot } => {
+                        check(*frame, n_hist)?;
+                        let slot = (*slot).min(self.slot_emb.dim(0)? - 2);
+                        for j in 0..hist_n {
+                            pool_idx.push((hist_base + frame * hist_n + j) as u32);
+                            time_idx.push(1 + time_bucket(*step) as u32);
+                            slot_idx.push(1 + slot as u32);
+                        }
+                        len += hist_n;
+                    }
+                }
+            }
+            for _ in len..t_max {
+                pool_idx.push(pad);
+                time_idx.push(0);
+                slot_idx.push(0);
+            }
+        }
+        let d = self.cfg.d_model;
+        let pool = match frames {
+            Some(f) => Tensor::cat(
+                &[
+                    self.tok_emb.clone(),
+                    f.current.reshape((n_cur * cur_n, d))?,
+                    f.history.reshape((n_hist * hist_n, d))?,
+                ],
+                0,
+            )?,
+            None => self.tok_emb.clone(),
+        };
+        let dev = &self.device;
+        let x = pool.index_select(&Tensor::new(pool_idx.as_slice(), dev)?, 0)?;
+        let x = (x + self
+            .time_emb
+            .index_select(&Tensor::new(time_idx.as_slice(), dev)?, 0)?)?;
+        let x = (x + self
+            .slot_emb
+            .index_select(&Tensor::new(slot_idx.as_slice(), dev)?, 0)?)?;
+        let x = x.reshape((seqs.len(), t_max, d))?;
+        let pos = self.pos_emb.narrow(0, offset, t_max)?;
+        Ok(x.broadcast_add(&pos)?)
+    }
+
+    /// Runs the decoder over embeddings `[B, T, d]`: hidden states `[B, T, d]`.
+    pub fn hidden(&self, x: &Tensor, cache: Option<&mut KvCache>, train: bool) -> Result<Tensor> {
+        self.decoder.forward(x, cache, train)
+    }
+
+    /// Logits `[n, V]` of hidden rows `[n, d]` (output head tied to the token embeddings).
+    pub fn logits(&self, h: &Tensor) -> Result<Tensor> {
+        Ok(h.matmul(&self.tok_emb.t()?)?)
+    }
+
+    /// A fresh cache for incremental decoding.
+    pub fn new_cache(&self) -> KvCache {
+        KvCache::new(self.decoder.n_layers())
+    }
+
+    /// Greedy (or sampled) decoding for one prompt: prefill `prompt`, then feed back each
+    /// generated token until `eos` or `max_tokens`. Returns the generated ids (EOS
+    /// excluded) and the full logit vector of every generated position (EOS included).
+    /// `pick` chooses the next id from a logit vector.
+    pub fn generate(
+        &self,
+        prompt: &Sequence,
+        frames: Option<&FrameTokens>,
+        eos: u32,
+        max_tokens: usize,
+        pick: &mut dyn FnMut(&[f32]) -> u32,
+    ) -> Result<(Vec<u32>, Vec<Vec<f32>>)> {
+        let mut cache = self.new_cache();
+        let x = self.embed(std::slice::from_ref(prompt), frames, eos, 0)?;
+        let t = x.dim(1)?;
+        let h = self.hidden(&x, Some(&mut cache), false)?;
+        let mut last = h.i((0, t - 1))?.unsqueeze(0)?;
+        let mut out = Vec::new();
+        let mut all_logits = Vec::new();
+        for _ in 0..max_tokens {
+            let logits = self.logits(&last)?.squeeze(0)?.to_vec1::<f32>()?;
+            let next = pick(&logits);
+            all_logits.push(logits);
+            if next == eos {
+                break;
+            }
+            out.push(next);
+            let pos = cache.len();
+            if pos + 1 > self.cfg.max_seq {
+                break;
+            }
+            let e = self.embed(&[vec![Piece::Text(vec![next])]], None, eos, pos)?;
+            let h = self.hidden(&e, Some(&mut cache), false)?;
+            last = h.i((0, 0))?.unsqueeze(0)?;
+        }
+        Ok((out, all_logits))
+    }
+
+    /// Teacher-forced next-token loss over a batch: `seqs[b]` is prompt + target ids + EOS
+    /// (all as pieces) and `targets[b]` lists `(position, id)` pairs: the hidden state at
+    /// `position` must predict `id`. Returns the mean cross-entropy over all targets.
+    pub fn loss(
+        &self,
+        seqs: &[Sequence],
+        targets: &[Vec<(usize, u32)>],
+        frames: Option<&FrameTokens>,
+        pad: u32,
+    ) -> Result<Tensor> {
+        let x = self.embed(seqs, frames, pad, 0)?;
+        let (b, t, d) = x.dims3()?;
+        let h = self.hidden(&x, None, true)?.reshape((b * t, d))?;
+        let mut rows = Vec::new();
+        let mut ids = Vec::new();
+        for (bi, tg) in targets.iter().enumerate() {
+            for &(p, id) in tg {
+                rows.push((bi * t + p) as u32);
+                ids.push(id);
+            }
+        }
+        if rows.is_empty() {
+            return Err(ModelError::Tensor(
+                "loss over a batch without targets".into(),
+            ));
+        }
+        let hr = h.index_select(&Tensor::new(rows.as_slice(), &self.device)?, 0)?;
+        let logits = self.logits(&hr)?;
+        let tgt = Tensor::new(ids.as_slice(), &self.device)?;
+        Ok(candle_nn::loss::cross_entropy(&logits, &tgt)?)
+    }
+
+    /// Per-row log-softmax of logits (for tests and diagnostics).
+    pub fn log_softmax(logits: &Tensor) -> Result<Tensor> {
+        Ok(candle_nn::ops::log_softmax(logits, D::Minus1)?)
+    }
+}
