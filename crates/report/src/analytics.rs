@@ -153,8 +153,10 @@ pub fn reasoning_steps_histogram(records: &[EpisodeRecord]) -> Vec<(u32, usize)>
 /// Reasoning invocations in one bin of decision steps.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModeBin {
-    /// First decision step of the bin (0-based); the bin covers `step_start..step_start + bin`.
+    /// First decision step of the bin (0-based).
     pub step_start: usize,
+    /// One past the last decision step of the bin (`step_start + bin`).
+    pub step_end: usize,
     /// Invocations by mode (modes never invoked in the bin are absent).
     pub counts: BTreeMap<ReasoningMode, usize>,
     /// Decision steps in this bin over all episodes (the denominator of a per-step rate).
@@ -191,6 +193,7 @@ pub fn mode_by_step(records: &[EpisodeRecord], bin: usize) -> Result<Vec<ModeBin
     let mut bins: Vec<ModeBin> = (0..longest.div_ceil(bin))
         .map(|b| ModeBin {
             step_start: b * bin,
+            step_end: (b + 1) * bin,
             counts: BTreeMap::new(),
             decision_steps: 0,
         })
@@ -212,6 +215,8 @@ pub fn mode_by_step(records: &[EpisodeRecord], bin: usize) -> Result<Vec<ModeBin
 pub struct HardBin {
     /// First decision step of the bin (0-based).
     pub step_start: usize,
+    /// One past the last decision step of the bin.
+    pub step_end: usize,
     /// Share of this bin's triggers that are in hard episodes (`None` without triggers).
     pub share: Option<f64>,
     /// Triggers in this bin.
@@ -293,6 +298,7 @@ pub fn hard_trigger_share(
             .enumerate()
             .map(|(b, (t, h))| HardBin {
                 step_start: b * bin,
+                step_end: (b + 1) * bin,
                 share: share(h, t),
                 triggers: t,
             })
@@ -451,11 +457,13 @@ mod tests {
             vec![
                 HardBin {
                     step_start: 0,
+                    step_end: 2,
                     share: Some(0.75),
                     triggers: 4
                 },
                 HardBin {
                     step_start: 2,
+                    step_end: 4,
                     share: Some(1.0),
                     triggers: 1
                 },

@@ -11,6 +11,7 @@
 pub mod analytics;
 pub mod error;
 pub mod font;
+pub mod plots;
 pub mod results;
 
 pub use analytics::{
@@ -18,6 +19,9 @@ pub use analytics::{
     reasoning_steps_histogram, EntropyCurves, HardBin, HardShare, ModeBin, StepStat,
 };
 pub use error::{ReportError, Result};
+pub use plots::{
+    plot_entropy_by_step, plot_hard_share, plot_mode_by_step, plot_reasoning_histogram,
+};
 pub use results::{
     read_results_json, render_md, write_results_json, write_results_md, Comparison, Metric,
     PlotRef, StudyReport, Table, VariantResult, RESULTS_JSON, RESULTS_MD,

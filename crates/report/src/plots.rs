@@ -1,0 +1,486 @@
+//! PNG plots of the analyses in [`crate::analytics`]:
+//!
+//! - [`plot_entropy_by_step`]: the paper's Fig. 3 (action entropy by decision step, success
+//!   vs failure).
+//! - [`plot_reasoning_histogram`]: Fig. 4a (reasoning calls per trajectory).
+//! - [`plot_mode_by_step`]: Fig. 4b (reasoning invocations per step bin, stacked by mode).
+//! - [`plot_hard_share`]: Table 4 as a curve (share of triggers in hard episodes by step,
+//!   with the overall share and the chance level as horizontal lines).
+//!
+//! Drawn with plotters into an in-memory RGB buffer (text in the shipped font), encoded as
+//! PNG with `image` and written atomically. Empty input gives a plot that says "no data".
+
+use std::path::Path;
+
+use adanav_eval::ReasoningMode;
+use image::RgbImage;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use crate::analytics::{EntropyCurves, HardShare, ModeBin};
+use crate::error::{ReportError, Result};
+use crate::font::{ensure_font, FAMILY};
+
+/// Plot size in pixels (width, height).
+pub const PLOT_SIZE: (u32, u32) = (800, 500);
+
+/// Fig. 3 plots a step only when at least this many episodes have an entropy there (later
+/// steps average over a few long episodes and are noise).
+pub const MIN_STEP_COUNT: usize = 5;
+
+type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+type DrawResult = std::result::Result<(), Box<dyn std::error::Error>>;
+
+const SUCCESS_RGB: RGBColor = RGBColor(30, 120, 200);
+const FAILURE_RGB: RGBColor = RGBColor(220, 70, 40);
+const NOTE_RGB: RGBColor = RGBColor(90, 90, 90);
+
+/// Colour of a reasoning mode in the plots.
+pub fn mode_color(m: ReasoningMode) -> RGBColor {
+    match m {
+        ReasoningMode::Description => RGBColor(30, 120, 200),
+        ReasoningMode::Summary => RGBColor(50, 160, 80),
+        ReasoningMode::ErrorCorrection => RGBColor(220, 70, 40),
+        ReasoningMode::Generic => RGBColor(140, 140, 140),
+    }
+}
+
+/// Draw with `draw` on a white `PLOT_SIZE` canvas and save it as PNG at `path`.
+fn render_png(path: &Path, draw: impl FnOnce(&Area) -> DrawResult) -> Result<()> {
+    ensure_font()?;
+    let (w, h) = PLOT_SIZE;
+    let mut buf = vec![255u8; w as usize * h as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        draw(&root)
+            .and_then(|()| root.present().map_err(Into::into))
+            .map_err(|e| ReportError::Draw {
+                path: path.to_path_buf(),
+                detail: e.to_string(),
+            })?;
+    }
+    let img = RgbImage::from_raw(w, h, buf).ok_or_else(|| ReportError::Encode {
+        path: path.to_path_buf(),
+        detail: "plot buffer has the wrong size".into(),
+    })?;
+    adanav_sim::map::save_png(path, &img).map_err(|e| ReportError::sim("writing a plot", e))
+}
+
+/// Split off a one-line note under the chart and write `note` there; returns the chart area.
+fn with_note<'a>(
+    root: &Area<'a>,
+    note: &str,
+) -> std::result::Result<Area<'a>, Box<dyn std::error::Error>> {
+    let (chart, foot) = root.split_vertically(PLOT_SIZE.1 - 28);
+    foot.draw_text(note, &(FAMILY, 14).into_font().color(&NOTE_RGB), (12, 6))?;
+    Ok(chart)
+}
+
+/// The title and a centred "no data" message.
+fn no_data(root: &Area, title: &str, why: &str) -> DrawResult {
+    root.draw_text(title, &(FAMILY, 22).into_font().color(&BLACK), (20, 16))?;
+    let msg = format!("no data: {why}");
+    root.draw_text(
+        &msg,
+        &(FAMILY, 20).into_font().color(&NOTE_RGB),
+        (60, PLOT_SIZE.1 as i32 / 2),
+    )?;
+    Ok(())
+}
+
+/// Tick label of an integer axis (steps, counts): the integer, blank between integers.
+fn int_label(v: &f64) -> String {
+    if (v - v.round()).abs() < 1e-9 {
+        format!("{v:.0}")
+    } else {
+        String::new()
+    }
+}
+
+/// Legend entry shape: a short line in `c`.
+fn legend_line(c: RGBColor) -> impl Fn((i32, i32)) -> PathElement<(i32, i32)> {
+    move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3))
+}
+
+/// Legend entry shape: a filled box in `c`.
+fn legend_box(c: RGBColor) -> impl Fn((i32, i32)) -> Rectangle<(i32, i32)> {
+    move |(x, y)| Rectangle::new([(x, y - 6), (x + 14, y + 6)], c.filled())
+}
+
+/// Fig. 3: mean action entropy by decision step, one line for successful and one for failed
+/// episodes; steps with fewer than [`MIN_STEP_COUNT`] episodes are left out.
+pub fn plot_entropy_by_step(path: &Path, curves: &EntropyCurves) -> Result<()> {
+    let title = "Action entropy by decision step (Fig. 3)";
+    let keep = |s: &[crate::analytics::StepStat]| -> Vec<(f64, f64)> {
+        s.iter()
+            .filter(|s| s.count >= MIN_STEP_COUNT && s.mean.is_finite())
+            .map(|s| (s.step as f64, s.mean))
+            .collect()
+    };
+    let (ok, bad) = (keep(&curves.success), keep(&curves.failure));
+    render_png(path, |root| {
+        if ok.is_empty() && bad.is_empty() {
+            return no_data(
+                root,
+                title,
+                &format!("no decision step has an entropy in {MIN_STEP_COUNT}+ episodes"),
+            );
+        }
+        let fmt = |m: Option<f64>| m.map_or("n/a".to_string(), |v| format!("{v:.3}"));
+        let note = format!(
+            "Steps with >= {MIN_STEP_COUNT} episodes. Success: {} episodes, mean {} nats; \
+             failure: {} episodes, mean {} nats.",
+            curves.n_success,
+            fmt(curves.mean_success),
+            curves.n_failure,
+            fmt(curves.mean_failure)
+        );
+        let area = with_note(root, &note)?;
+        let pts = ok.iter().chain(&bad);
+        let x_max = pts.clone().map(|p| p.0).fold(0.0, f64::max) + 1.0;
+        let y_max = pts.map(|p| p.1).fold(0.0, f64::max).max(0.05) * 1.15;
+        let mut chart = ChartBuilder::on(&area)
+            .caption(title, (FAMILY, 22))
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0f64..x_max, 0f64..y_max)?;
+        chart
+            .configure_mesh()
+            .x_desc("decision step")
+            .y_desc("mean action entropy (nats)")
+            .x_label_formatter(&int_label)
+            .axis_desc_style((FAMILY, 16))
+            .label_style((FAMILY, 13))
+            .draw()?;
+        for (pts, c, name) in [(ok, SUCCESS_RGB, "success"), (bad, FAILURE_RGB, "failure")] {
+            if pts.is_empty() {
+                continue;
+            }
+            chart
+                .draw_series(LineSeries::new(pts, c.stroke_width(2)).point_size(3))?
+                .label(name)
+                .legend(legend_line(c));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font((FAMILY, 14))
+            .draw()?;
+        Ok(())
+    })
+}
+
+/// Fig. 4a: episodes by number of reasoning calls in the trajectory (`hist` as returned by
+/// [`reasoning_steps_histogram`](crate::analytics::reasoning_steps_histogram)).
+pub fn plot_reasoning_histogram(path: &Path, hist: &[(u32, usize)]) -> Result<()> {
+    let title = "Reasoning calls per trajectory (Fig. 4a)";
+    render_png(path, |root| {
+        let total: usize = hist.iter().map(|h| h.1).sum();
+        if total == 0 {
+            return no_data(root, title, "no episodes");
+        }
+        let calls: usize = hist.iter().map(|&(c, n)| c as usize * n).sum();
+        let note = format!(
+            "{total} episodes, {:.2} reasoning calls per episode on average.",
+            calls as f64 / total as f64
+        );
+        let area = with_note(root, &note)?;
+        let x_max = hist.iter().map(|h| h.0).max().unwrap_or(0) as f64 + 0.5;
+        let y_max = hist.iter().map(|h| h.1).max().unwrap_or(0) as f64 * 1.15 + 0.5;
+        let mut chart = ChartBuilder::on(&area)
+            .caption(title, (FAMILY, 22))
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(60)
+            .build_cartesian_2d(-0.5f64..x_max, 0f64..y_max)?;
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_desc("reasoning calls in the trajectory")
+            .y_desc("episodes")
+            .axis_desc_style((FAMILY, 16))
+            .label_style((FAMILY, 13))
+            // Bars sit on integers; ticks between them would name no bar.
+            .x_label_formatter(&int_label)
+            .y_label_formatter(&int_label)
+            .draw()?;
+        chart.draw_series(hist.iter().map(|&(c, n)| {
+            let x = c as f64;
+            Rectangle::new([(x - 0.4, 0.0), (x + 0.4, n as f64)], SUCCESS_RGB.filled())
+        }))?;
+        Ok(())
+    })
+}
+
+/// Fig. 4b: reasoning invocations per bin of decision steps, stacked by mode.
+pub fn plot_mode_by_step(path: &Path, bins: &[ModeBin]) -> Result<()> {
+    let title = "Reasoning invocations by step and mode (Fig. 4b)";
+    render_png(path, |root| {
+        let total: usize = bins.iter().map(|b| b.total()).sum();
+        if total == 0 {
+            return no_data(root, title, "no reasoning invocations");
+        }
+        let steps: usize = bins.iter().map(|b| b.decision_steps).sum();
+        let note = format!(
+            "{total} invocations over {steps} decision steps ({:.1}% of steps).",
+            100.0 * total as f64 / steps.max(1) as f64
+        );
+        let area = with_note(root, &note)?;
+        let x_max = bins.iter().map(|b| b.step_end).max().unwrap_or(1) as f64;
+        let y_max = bins.iter().map(|b| b.total()).max().unwrap_or(0) as f64 * 1.15 + 0.5;
+        let mut chart = ChartBuilder::on(&area)
+            .caption(title, (FAMILY, 22))
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0f64..x_max, 0f64..y_max)?;
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_desc("decision step")
+            .y_desc("reasoning invocations")
+            .x_label_formatter(&int_label)
+            .y_label_formatter(&int_label)
+            .axis_desc_style((FAMILY, 16))
+            .label_style((FAMILY, 13))
+            .draw()?;
+        // Each mode's bars start where the modes before it ended.
+        let mut base = vec![0usize; bins.len()];
+        for m in ReasoningMode::ALL {
+            if bins.iter().all(|b| b.count(m) == 0) {
+                continue;
+            }
+            let c = mode_color(m);
+            let rects: Vec<Rectangle<(f64, f64)>> = bins
+                .iter()
+                .zip(base.iter_mut())
+                .filter(|(b, _)| b.count(m) > 0)
+                .map(|(b, y0)| {
+                    let w = (b.step_end - b.step_start) as f64;
+                    let x0 = b.step_start as f64 + 0.1 * w;
+                    let y1 = *y0 + b.count(m);
+                    let r =
+                        Rectangle::new([(x0, *y0 as f64), (x0 + 0.8 * w, y1 as f64)], c.filled());
+                    *y0 = y1;
+                    r
+                })
+                .collect();
+            chart
+                .draw_series(rects)?
+                .label(m.name().replace('_', " "))
+                .legend(legend_box(c));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font((FAMILY, 14))
+            .draw()?;
+        Ok(())
+    })
+}
+
+/// Table 4 by step: the share of reasoning triggers that fall in hard episodes per step bin,
+/// with the overall share and the chance level (share of steps in hard episodes).
+pub fn plot_hard_share(path: &Path, share: &HardShare) -> Result<()> {
+    let title = "Share of reasoning triggers in hard episodes (Table 4)";
+    render_png(path, |root| {
+        let Some(overall) = share.overall else {
+            return no_data(root, title, "no reasoning triggers");
+        };
+        let note = format!(
+            "{} of {} triggers in hard episodes ({} of {} episodes failed by the base model).",
+            share.in_hard, share.triggers, share.hard_episodes, share.episodes
+        );
+        let area = with_note(root, &note)?;
+        let x_max = share.by_step.iter().map(|b| b.step_end).max().unwrap_or(1) as f64;
+        let mut chart = ChartBuilder::on(&area)
+            .caption(title, (FAMILY, 22))
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0f64..x_max, 0f64..1.05f64)?;
+        chart
+            .configure_mesh()
+            .x_desc("decision step")
+            .y_desc("share of triggers in hard episodes")
+            .x_label_formatter(&int_label)
+            .axis_desc_style((FAMILY, 16))
+            .label_style((FAMILY, 13))
+            .y_label_formatter(&|v| format!("{:.0}%", v * 100.0))
+            .draw()?;
+        let pts: Vec<(f64, f64)> = share
+            .by_step
+            .iter()
+            .filter_map(|b| {
+                b.share
+                    .map(|s| ((b.step_start + b.step_end) as f64 / 2.0, s))
+            })
+            .collect();
+        chart
+            .draw_series(LineSeries::new(pts, FAILURE_RGB.stroke_width(2)).point_size(3))?
+            .label("by step bin")
+            .legend(legend_line(FAILURE_RGB));
+        chart
+            .draw_series(LineSeries::new(
+                [(0.0, overall), (x_max, overall)],
+                SUCCESS_RGB.stroke_width(2),
+            ))?
+            .label(format!("overall {:.1}%", overall * 100.0))
+            .legend(legend_line(SUCCESS_RGB));
+        if let Some(chance) = share.chance {
+            chart
+                .draw_series(DashedLineSeries::new(
+                    [(0.0, chance), (x_max, chance)],
+                    8,
+                    6,
+                    NOTE_RGB.stroke_width(2),
+                ))?
+                .label(format!(
+                    "chance (steps in hard episodes) {:.1}%",
+                    chance * 100.0
+                ))
+                .legend(legend_line(NOTE_RGB));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font((FAMILY, 14))
+            .draw()?;
+        Ok(())
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::analytics::{HardBin, StepStat};
+    use std::collections::BTreeMap;
+
+    fn decode(path: &Path) -> image::DynamicImage {
+        let img = image::open(path).unwrap();
+        assert_eq!((img.width(), img.height()), PLOT_SIZE);
+        img
+    }
+
+    /// Pixels that are neither white nor grey-ish: plotted data.
+    fn coloured(img: &image::DynamicImage, c: RGBColor) -> usize {
+        img.to_rgb8()
+            .pixels()
+            .filter(|p| p.0 == [c.0, c.1, c.2])
+            .count()
+    }
+
+    #[test]
+    fn entropy_plot_draws_both_lines_and_handles_empty() {
+        let dir = tempfile::tempdir().unwrap();
+        let stat = |step, mean, count| StepStat { step, mean, count };
+        let curves = EntropyCurves {
+            success: (0..10).map(|i| stat(i, 1.0 / (i + 1) as f64, 8)).collect(),
+            failure: (0..10)
+                .map(|i| stat(i, 1.5, if i < 6 { 5 } else { 2 }))
+                .collect(),
+            mean_success: Some(0.3),
+            mean_failure: Some(1.5),
+            n_success: 8,
+            n_failure: 5,
+            skipped_steps: 0,
+        };
+        let p = dir.path().join("plots/entropy_by_step.png");
+        plot_entropy_by_step(&p, &curves).unwrap();
+        let img = decode(&p);
+        assert!(coloured(&img, SUCCESS_RGB) > 100);
+        assert!(coloured(&img, FAILURE_RGB) > 100);
+
+        let empty = EntropyCurves {
+            success: vec![],
+            failure: vec![stat(0, 1.0, 2)],
+            mean_success: None,
+            mean_failure: Some(1.0),
+            n_success: 0,
+            n_failure: 2,
+            skipped_steps: 0,
+        };
+        plot_entropy_by_step(&p, &empty).unwrap();
+        let img = decode(&p);
+        assert_eq!(coloured(&img, FAILURE_RGB), 0);
+        // The "no data" text is drawn.
+        assert!(img.to_rgb8().pixels().any(|p| p.0 != [255, 255, 255]));
+    }
+
+    #[test]
+    fn histogram_modes_and_hard_share_plots_are_valid_pngs() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("hist.png");
+        plot_reasoning_histogram(&p, &[(0, 3), (1, 5), (2, 0), (3, 1)]).unwrap();
+        assert!(coloured(&decode(&p), SUCCESS_RGB) > 1000);
+        plot_reasoning_histogram(&p, &[]).unwrap();
+        decode(&p);
+
+        let bin = |s: usize, d: usize, e: usize| ModeBin {
+            step_start: s,
+            step_end: s + 5,
+            counts: BTreeMap::from([
+                (ReasoningMode::Description, d),
+                (ReasoningMode::ErrorCorrection, e),
+            ]),
+            decision_steps: 50,
+        };
+        let p = dir.path().join("modes.png");
+        plot_mode_by_step(&p, &[bin(0, 4, 1), bin(5, 2, 3), bin(10, 0, 0)]).unwrap();
+        let img = decode(&p);
+        assert!(coloured(&img, mode_color(ReasoningMode::Description)) > 500);
+        assert!(coloured(&img, mode_color(ReasoningMode::ErrorCorrection)) > 500);
+        plot_mode_by_step(&p, &[]).unwrap();
+        decode(&p);
+
+        let share = HardShare {
+            overall: Some(0.7),
+            triggers: 10,
+            in_hard: 7,
+            episodes: 6,
+            hard_episodes: 3,
+            chance: Some(0.5),
+            by_step: vec![
+                HardBin {
+                    step_start: 0,
+                    step_end: 5,
+                    share: Some(0.6),
+                    triggers: 5,
+                },
+                HardBin {
+                    step_start: 5,
+                    step_end: 10,
+                    share: None,
+                    triggers: 0,
+                },
+                HardBin {
+                    step_start: 10,
+                    step_end: 15,
+                    share: Some(0.8),
+                    triggers: 5,
+                },
+            ],
+        };
+        let p = dir.path().join("hard.png");
+        plot_hard_share(&p, &share).unwrap();
+        let img = decode(&p);
+        assert!(coloured(&img, FAILURE_RGB) > 100);
+        assert!(coloured(&img, SUCCESS_RGB) > 100);
+        let none = HardShare {
+            overall: None,
+            triggers: 0,
+            in_hard: 0,
+            by_step: vec![],
+            ..share
+        };
+        plot_hard_share(&p, &none).unwrap();
+        decode(&p);
+    }
+}
