@@ -7,11 +7,12 @@ use std::sync::OnceLock;
 
 use adanav_model::embedded::oracle::{episode_clauses, normalize_text};
 use adanav_model::embedded::trajectory::{
-    macro_text, rollout, rollouts, RolloutSource, Trajectory, TrajectoryConfig,
+    desired_heading, macro_text, rollout, rollouts, RolloutSource, Trajectory, TrajectoryConfig,
 };
 use adanav_model::parse::{parse_action, ParserConfig};
 use adanav_sim::config::AgentConfig;
 use adanav_sim::dataset::{generate_dataset, DatasetConfig};
+use adanav_sim::env::wrap_angle;
 use adanav_sim::housegen::HouseConfig;
 use adanav_sim::Action;
 
@@ -119,6 +120,27 @@ fn noise_free_rollouts_follow_the_expert_to_the_goal() {
             normalize_text(&task.episode.instruction.instruction_text)
         );
     }
+}
+
+#[test]
+fn desired_heading_agrees_with_the_experts_turns() {
+    let (mut agree, mut turns) = (0, 0);
+    for i in 0..EPISODES {
+        let t = run(i, &cfg(0.0), 1);
+        let (task, _) = source().task(i).unwrap();
+        for d in &t.decisions {
+            let left = d.action_text.starts_with("turn left");
+            if !(left || d.action_text.starts_with("turn right")) {
+                continue;
+            }
+            let pose = t.poses[d.pose_index];
+            let e = wrap_angle(desired_heading(&task.fields[0], &pose) - pose.heading);
+            turns += 1;
+            agree += usize::from((e > 0.0) == left);
+        }
+    }
+    assert!(turns > 0);
+    assert!(agree * 10 >= turns * 9, "{agree} of {turns} turns agree");
 }
 
 #[test]

@@ -287,11 +287,14 @@ fn active_clause(input: &OracleInput) -> Active {
     });
     let n = clauses.len();
     let p = input.progress_index;
-    // The last clause is the stop clause: only being near the goal makes it active, and it
-    // is never done (stopping ends the episode).
+    // A clause is done once the agent has reached its last point: consecutive clauses share
+    // that point (one clause's end is the next one's start, e.g. the corner where "veer
+    // right" begins), so waiting until the agent is past it would announce each clause only
+    // after its first action was due. The last clause is the stop clause: only being near
+    // the goal makes it active, and it is never done (stopping ends the episode).
     let by_progress = clauses[..n - 1]
         .iter()
-        .take_while(|c| c.path_end < p)
+        .take_while(|c| c.path_end <= p)
         .count();
     let done = if input.distance_to_goal < NEAR_GOAL {
         n - 1
@@ -328,6 +331,52 @@ fn correction(input: &OracleInput, cfg: &OracleConfig) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use adanav_sim::render::{test_house, Camera, Renderer};
+
+    /// An episode in the two-room test house walking along z = 2 from the living room
+    /// (x = 1) through the doorway (x = 5) into the kitchen (x = 8), one point per metre.
+    fn episode(alignment: bool) -> Episode {
+        let text = "Walk to the door. Go into the kitchen, then stop by the blue table.";
+        let mut v = serde_json::json!({
+            "episode_id": 7, "scene_id": "gen/0",
+            "start_position": [1.0, 0.0, 2.0], "start_rotation": [0.0, 0.0, 0.0, 1.0],
+            "goals": [{"position": [8.0, 0.0, 2.0]}],
+            "instruction": {"instruction_text": text},
+            "reference_path": (1..=8).map(|x| [x as f64, 0.0, 2.0]).collect::<Vec<_>>(),
+        });
+        if alignment {
+            v["alignment"] = serde_json::json!([
+                {"char_start": 0, "char_end": 17, "path_start": 0, "path_end": 4},
+                {"char_start": 18, "char_end": 37, "path_start": 4, "path_end": 7},
+                {"char_start": 39, "char_end": 67, "path_start": 4, "path_end": 7},
+            ]);
+        }
+        serde_json::from_value(v).unwrap()
+    }
+
+    fn texts(ep: &Episode, pose: Pose, desired: f64, dist: f64, progress: usize) -> OracleTexts {
+        let house = test_house::two_rooms();
+        let frame = Renderer::new(&house)
+            .render_full(&pose, &Camera::with_size(64, 64))
+            .unwrap();
+        let input = OracleInput {
+            house: &house,
+            episode: ep,
+            pose,
+            frame: &frame,
+            desired_heading: desired,
+            distance_to_goal: dist,
+            progress_index: progress,
+        };
+        oracle_texts(&input, &OracleConfig::default())
+    }
+
+    fn at(x: f64, z: f64, heading: f64) -> Pose {
+        Pose {
+            position: [x, 0.0, z],
+            heading,
+        }
+    }
 
     #[test]
     fn normalize_spaces_punctuation_and_drops_odd_characters() {
@@ -337,5 +386,114 @@ mod tests {
         );
         assert_eq!(normalize_text("  café  "), "caf");
         assert_eq!(normalize_text(""), "");
+    }
+
+    #[test]
+    fn description_names_room_landmarks_and_their_sides() {
+        let ep = episode(true);
+        // From (2, 2) looking along -Z the red sofa (x 1..3, z 0.1..1) is straight ahead.
+        let t = texts(&ep, at(2.0, 2.0, 0.0), 0.0, 6.0, 1);
+        assert!(
+            t.description
+                .starts_with("i am in the living room . i see the red sofa ahead"),
+            "{}",
+            t.description
+        );
+        // Turned 40 deg left, the sofa is on the right.
+        let t = texts(&ep, at(2.0, 2.0, 40f64.to_radians()), 0.0, 6.0, 1);
+        assert!(
+            t.description.contains("the red sofa on my right"),
+            "{}",
+            t.description
+        );
+        // In the doorway looking at the corner wall: no landmark, no room.
+        let t = texts(&ep, at(5.05, 2.0, 0.0), 0.0, 3.5, 4);
+        assert!(
+            t.description.starts_with("i am in a doorway ."),
+            "{}",
+            t.description
+        );
+    }
+
+    #[test]
+    fn summary_tracks_clauses_and_the_stop_clause_near_the_goal() {
+        let ep = episode(true);
+        let pose = at(2.0, 2.0, -std::f64::consts::FRAC_PI_2);
+        let summary = |p, d| texts(&ep, pose, pose.heading, d, p).summary;
+        assert_eq!(summary(3, 6.0), "done 0 of 3 . now : walk to the door .");
+        assert_eq!(summary(4, 4.0), "done 1 of 3 . now : go into the kitchen .");
+        assert_eq!(
+            summary(5, 2.9),
+            "done 2 of 3 . now : then stop by the blue table ."
+        );
+        assert_eq!(
+            texts(&ep, pose, pose.heading, 6.0, 3).generic,
+            "i am in the living room . now : walk to the door ."
+        );
+        // Without alignment the whole instruction is the one (stop) clause.
+        let whole = texts(&episode(false), pose, pose.heading, 6.0, 3).summary;
+        assert_eq!(
+            whole,
+            "done 0 of 1 . now : walk to the door . go into the kitchen , then stop by the \
+             blue table ."
+        );
+    }
+
+    #[test]
+    fn error_correction_signs_follow_the_heading_convention() {
+        let ep = episode(true);
+        let ec = |pose: Pose, desired: f64| texts(&ep, pose, desired, 5.0, 1).error_correction;
+        let east = -std::f64::consts::FRAC_PI_2; // facing +X, along the path
+        assert_eq!(ec(at(2.0, 2.0, east), east), "i am on track .");
+        // The way is 90 deg to the left (positive heading change).
+        assert_eq!(
+            ec(at(2.0, 2.0, east), 0.0),
+            "i am off track . the path is on my left . i should turn left ."
+        );
+        assert_eq!(
+            ec(at(2.0, 2.0, 0.0), east),
+            "i am off track . the path is on my right . i should turn right ."
+        );
+        assert_eq!(
+            ec(at(2.0, 2.0, -east), east),
+            "i am off track . the path is behind me . i should turn around ."
+        );
+        // 1.5 m beside the path, already facing the way back.
+        assert_eq!(
+            ec(at(2.0, 3.5, 0.3), 0.3),
+            "i am off track . the path is ahead . i should move forward ."
+        );
+    }
+
+    #[test]
+    fn progress_is_monotone_and_local() {
+        // Out along x and back: point 6 lies on top of point 0.
+        let mut ep = episode(false);
+        ep.reference_path = [0.0, 1.0, 2.0, 3.0, 2.0, 1.0, 0.0]
+            .iter()
+            .map(|&x| [x, 0.0, 2.0])
+            .collect();
+        assert_eq!(progress_index(&ep, [0.0, 0.0, 2.0], 0), 0);
+        // Standing at the start again after the loop does not undo progress 5.
+        assert_eq!(progress_index(&ep, [0.0, 0.0, 2.0], 5), 6);
+        // At the far end after one decision: at most 3 points ahead.
+        assert_eq!(progress_index(&ep, [3.0, 0.0, 2.0], 0), 3);
+        assert_eq!(progress_index(&ep, [1.0, 0.0, 2.0], 3), 5);
+        assert_eq!(progress_index(&ep, [1.0, 0.0, 2.0], 99), 6);
+        ep.reference_path.clear();
+        assert_eq!(progress_index(&ep, [1.0, 0.0, 2.0], 4), 0);
+    }
+
+    #[test]
+    fn bad_alignment_is_an_error_naming_the_episode() {
+        let mut ep = episode(true);
+        if let Some(a) = ep.alignment.as_mut() {
+            a[1].char_end = 500;
+        }
+        let e = episode_clauses(&ep).unwrap_err().to_string();
+        assert!(e.starts_with("episode 7:") && e.contains("clause 1"), "{e}");
+        let clauses = episode_clauses(&episode(true)).unwrap();
+        assert_eq!(clauses[2].text, "then stop by the blue table");
+        assert_eq!(clauses[0].path_end, 4);
     }
 }
