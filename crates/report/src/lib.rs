@@ -11,6 +11,7 @@
 pub mod analytics;
 pub mod error;
 pub mod font;
+pub mod gif;
 pub mod plots;
 pub mod results;
 
@@ -19,6 +20,7 @@ pub use analytics::{
     reasoning_steps_histogram, EntropyCurves, HardBin, HardShare, ModeBin, StepStat,
 };
 pub use error::{ReportError, Result};
+pub use gif::{episode_gif, GifEpisode, GifOptions};
 pub use plots::{
     plot_entropy_by_step, plot_hard_share, plot_mode_by_step, plot_reasoning_histogram,
 };
