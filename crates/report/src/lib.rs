@@ -12,8 +12,10 @@ pub mod analytics;
 pub mod error;
 pub mod font;
 pub mod gif;
+pub mod markdown;
 pub mod plots;
 pub mod results;
+pub mod study;
 
 pub use analytics::{
     entropy_by_step, hard_trigger_share, mode_by_step, random_matched_rate,
@@ -21,10 +23,12 @@ pub use analytics::{
 };
 pub use error::{ReportError, Result};
 pub use gif::{episode_gif, GifEpisode, GifOptions};
+pub use markdown::{render_md, write_results_md, RESULTS_MD};
 pub use plots::{
     plot_entropy_by_step, plot_hard_share, plot_mode_by_step, plot_reasoning_histogram,
 };
 pub use results::{
-    read_results_json, render_md, write_results_json, write_results_md, Comparison, Metric,
-    PlotRef, StudyReport, Table, VariantResult, RESULTS_JSON, RESULTS_MD,
+    read_results_json, write_results_json, Comparison, Metric, PlotRef, StudyReport, Table,
+    VariantResult, RESULTS_JSON,
 };
+pub use study::{write_study_plots, PLOTS_DIR};
