@@ -483,6 +483,10 @@ mod tests {
         assert!(bytes.windows(11).any(|x| x == b"NETSCAPE2.0"));
         // Frames differ (the agent moves).
         assert_ne!(frames[0].buffer().as_raw(), frames[4].buffer().as_raw());
+        // Deterministic: the same inputs give the same bytes.
+        let again = dir.path().join("again.gif");
+        episode_gif(&again, &house, &ep, &record(), &opts()).unwrap();
+        assert_eq!(std::fs::read(&again).unwrap(), bytes);
 
         let sub = GifOptions {
             max_frames: 3,

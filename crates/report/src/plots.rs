@@ -397,6 +397,9 @@ mod tests {
         let img = decode(&p);
         assert!(coloured(&img, SUCCESS_RGB) > 100);
         assert!(coloured(&img, FAILURE_RGB) > 100);
+        let again = dir.path().join("again.png");
+        plot_entropy_by_step(&again, &curves).unwrap();
+        assert_eq!(std::fs::read(&again).unwrap(), std::fs::read(&p).unwrap());
 
         let empty = EntropyCurves {
             success: vec![],
