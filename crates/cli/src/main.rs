@@ -31,6 +31,8 @@ enum Command {
     Calibrate(cmd::calibrate::Args),
     /// Train the UAR block with Heuristic-to-RL (resumable).
     Train(cmd::train::Args),
+    /// Pretrain the embedded VLA by behaviour cloning on expert trajectories (resumable).
+    Pretrain(cmd::pretrain::Args),
 }
 
 fn main() -> ExitCode {
@@ -43,6 +45,7 @@ fn main() -> ExitCode {
         Command::Eval(a) => cmd::eval::run(a),
         Command::Calibrate(a) => cmd::calibrate::run(a),
         Command::Train(a) => cmd::train::run(a),
+        Command::Pretrain(a) => cmd::pretrain::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -57,6 +57,11 @@ impl AdamW {
         })
     }
 
+    /// Sets the learning rate of the next steps (for schedules).
+    pub fn set_lr(&mut self, lr: f64) {
+        self.params.lr = lr;
+    }
+
     /// Steps taken so far.
     pub fn step_count(&self) -> u64 {
         self.step

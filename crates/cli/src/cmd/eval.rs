@@ -15,16 +15,21 @@ use adanav_eval::ReasoningMode;
 use adanav_model::eval::{
     run_eval, write_throughput, EvalOptions, LearnedPolicy, Reasoning, Throughput,
 };
-use adanav_model::OpenAiModel;
+use adanav_model::embedded::EmbeddedModel;
+use adanav_model::eval::StepThroughput;
+use adanav_model::{OpenAiModel, ParserConfig};
 
 use super::openai_args::{sim_config, OpenAiArgs};
+
+/// The committed embedded-model checkpoint.
+pub const DEFAULT_CHECKPOINT: &str = "models/vla-base";
 
 /// Base model.
 #[derive(Debug, Clone, Copy, ValueEnum)]
 pub enum ModelArg {
     /// An OpenAI-compatible server (vLLM, SGLang, llama.cpp, Ollama).
     Openai,
-    /// The embedded model (not built yet).
+    /// The embedded VLA (candle, CPU), loaded from --checkpoint.
     Embedded,
 }
 
@@ -51,9 +56,19 @@ pub struct Args {
     pub model: ModelArg,
     #[command(flatten)]
     pub openai: OpenAiArgs,
-    /// Episodes file (R2R-CE / RxR-CE `.json.gz`, generated scenes).
+    /// Episodes file (R2R-CE / RxR-CE `.json.gz`, generated scenes); default
+    /// `<data>/r2r/<split>/<split>.json.gz`.
     #[arg(long)]
-    pub episodes: PathBuf,
+    pub episodes: Option<PathBuf>,
+    /// Dataset split when --episodes is not given.
+    #[arg(long, default_value = "val_unseen")]
+    pub split: String,
+    /// Dataset directory (`adanav generate --out`) when --episodes is not given.
+    #[arg(long, default_value = "data")]
+    pub data: PathBuf,
+    /// Embedded-model checkpoint directory (`adanav pretrain --out`).
+    #[arg(long, default_value = DEFAULT_CHECKPOINT)]
+    pub checkpoint: PathBuf,
     /// gt file (default: `<episodes>_gt.json.gz` beside the episodes file).
     #[arg(long)]
     pub gt: Option<PathBuf>,
@@ -90,8 +105,18 @@ pub struct Args {
 
 /// Run the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    if let ModelArg::Embedded = args.model {
-        bail!("--model embedded is not built yet (issue 5); use --model openai with a server");
+    let episodes = args.episodes.clone().unwrap_or_else(|| {
+        args.data
+            .join("r2r")
+            .join(&args.split)
+            .join(format!("{}.json.gz", args.split))
+    });
+    if !episodes.is_file() {
+        bail!(
+            "{} does not exist: generate the dataset with `adanav generate --out {}` or pass --episodes",
+            episodes.display(),
+            args.data.display()
+        );
     }
     let mut modes = modes_kind(args.modes);
     let (reasoning, policy) = match args.reasoning.as_str() {
@@ -109,10 +134,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             (r, None)
         }
     };
-    let cfg = args.openai.resolve()?;
-    let sim = sim_config(&cfg);
-    let opts = EvalOptions {
-        episodes: args.episodes.clone(),
+    let mut opts = EvalOptions {
+        episodes: episodes.clone(),
         gt: args.gt.clone(),
         out: args.out.clone(),
         reasoning,
@@ -121,15 +144,48 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         batch: args.batch,
         resume: args.resume,
         seed: args.seed,
-        parse_fallback: cfg.parser.fallback.action(),
-        sim,
+        parse_fallback: adanav_sim::Action::Stop,
+        sim: Default::default(),
         policy,
     };
+    if let ModelArg::Embedded = args.model {
+        let mut model = EmbeddedModel::from_checkpoint(&args.checkpoint).with_context(|| {
+            format!(
+                "loading the embedded model {} (make one with adanav pretrain)",
+                args.checkpoint.display()
+            )
+        })?;
+        opts.sim = model.sim_config();
+        opts.parse_fallback = ParserConfig::default().fallback.action();
+        let summary = run_eval(&mut model, &opts, |line| eprintln!("{line}")).with_context(|| {
+            format!(
+                "evaluating {} (rerun with --resume to continue)",
+                episodes.display()
+            )
+        })?;
+        if let Some(r) = &summary.report {
+            print!("{}", r.table());
+            print_reasoning(&r.records);
+            if summary.skipped == 0 {
+                let t = StepThroughput::from_records(&r.records, summary.wall_s);
+                write_json(&args.out.join("throughput.json"), &t)?;
+                print!("{}", t.table());
+            }
+        }
+        println!(
+            "episodes run {}, skipped (resumed) {}, parse failures in records {}",
+            summary.ran, summary.skipped, summary.parse_failures
+        );
+        return Ok(());
+    }
+    let cfg = args.openai.resolve()?;
+    opts.sim = sim_config(&cfg);
+    opts.parse_fallback = cfg.parser.fallback.action();
     let mut model = OpenAiModel::new(cfg).context("setting up the OpenAI-compatible backend")?;
     let summary = run_eval(&mut model, &opts, |line| eprintln!("{line}")).with_context(|| {
         format!(
             "evaluating {} (rerun with --resume to continue)",
-            args.episodes.display()
+            episodes.display()
         )
     })?;
     let t = Throughput::new(summary.ran, summary.wall_s, model.stats());
@@ -143,6 +199,37 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     print!("{}", t.table());
     Ok(())
+}
+
+/// Reasoning calls and tokens per episode, by mode.
+fn print_reasoning(records: &[adanav_eval::EpisodeRecord]) {
+    let n = records.len().max(1) as f64;
+    let calls: u64 = records.iter().map(|r| r.total_reasoning_calls() as u64).sum();
+    let tokens: u64 = records.iter().map(|r| r.reasoning_tokens).sum();
+    let steps: usize = records.iter().map(|r| r.steps.len()).sum();
+    let mut by_mode = std::collections::BTreeMap::new();
+    for r in records {
+        for (m, c) in &r.reasoning_calls {
+            *by_mode.entry(m.name()).or_insert(0u64) += *c as u64;
+        }
+    }
+    let modes: Vec<String> = by_mode
+        .iter()
+        .map(|(m, c)| format!("{m} {:.2}", *c as f64 / n))
+        .collect();
+    println!(
+        "reasoning: {:.2} calls/episode ({}), {:.1} reasoning tokens/episode, {:.1} decisions/episode",
+        calls as f64 / n,
+        if modes.is_empty() { "none".to_string() } else { modes.join(", ") },
+        tokens as f64 / n,
+        steps as f64 / n
+    );
+}
+
+fn write_json<T: serde::Serialize>(path: &std::path::Path, v: &T) -> anyhow::Result<()> {
+    let json = serde_json::to_string_pretty(v)?;
+    adanav_sim::write_atomic(path, json.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 fn modes_kind(m: ModesArg) -> ModeSetKind {

@@ -5,6 +5,7 @@ pub mod calibrate;
 pub mod eval;
 pub mod generate;
 pub mod openai_args;
+pub mod pretrain;
 pub mod render;
 pub mod score;
 pub mod train;

@@ -154,12 +154,7 @@ pub fn load_checkpoint(dir: &Path) -> Result<LoadedVla> {
         serde_json::from_str(&text).map_err(|e| ck_err(&cfg_path, format!("bad config: {e}")))?;
     let tokenizer = VlaTokenizer::load(&dir.join(TOKENIZER_FILE))?;
     let mut varmap = VarMap::new();
-    let vla = Vla::new(
-        &config.model,
-        tokenizer.vocab_size(),
-        &varmap,
-        &Device::Cpu,
-    )?;
+    let vla = Vla::new(&config.model, tokenizer.vocab_size(), &varmap, &Device::Cpu)?;
     let weights = dir.join(WEIGHTS_FILE);
     if !weights.is_file() {
         return Err(ck_err(&weights, "missing"));

@@ -20,13 +20,15 @@ pub struct VlaConfig {
     pub image_height: u32,
     /// Horizontal field of view of the camera the model was trained with, degrees (90).
     pub hfov_deg: f64,
-    /// Output channels of the three stride-2 convolutions (default [16, 32, 64]).
-    pub conv_channels: [usize; 3],
-    /// Transformer width (default 128).
+    /// Side of the square pixel patches the encoder embeds (default 8).
+    pub patch: usize,
+    /// Widths of the patch MLP's two layers (default [96, 96]).
+    pub patch_dims: [usize; 2],
+    /// Transformer width (default 96).
     pub d_model: usize,
     /// Decoder layers (default 3).
     pub n_layers: usize,
-    /// Attention heads (default 4).
+    /// Attention heads (default 3).
     pub n_heads: usize,
     /// MLP hidden width as a multiple of `d_model` (default 4).
     pub mlp_ratio: usize,
@@ -39,7 +41,7 @@ pub struct VlaConfig {
     /// History frames an action call reads: the last N frames before the current one (4).
     pub action_history: usize,
     /// History frames a reasoning call reads: N frames sampled evenly over the whole
-    /// episode so far (12).
+    /// episode so far (8).
     pub reason_history: usize,
     /// Most tokens an action text may decode, EOS included (default 6).
     pub max_action_tokens: usize,
@@ -55,16 +57,17 @@ impl Default for VlaConfig {
             image_width: 64,
             image_height: 64,
             hfov_deg: 90.0,
-            conv_channels: [16, 32, 64],
-            d_model: 128,
+            patch: 8,
+            patch_dims: [96, 96],
+            d_model: 96,
             n_layers: 3,
-            n_heads: 4,
+            n_heads: 3,
             mlp_ratio: 4,
             max_seq: 384,
             current_grid: 4,
             history_grid: 2,
             action_history: 4,
-            reason_history: 12,
+            reason_history: 8,
             max_action_tokens: 6,
             max_reason_tokens: 48,
             max_instruction_tokens: 160,
@@ -78,7 +81,7 @@ impl VlaConfig {
         VlaConfig {
             image_width: 32,
             image_height: 32,
-            conv_channels: [4, 8, 8],
+            patch_dims: [8, 8],
             d_model: 16,
             n_layers: 2,
             n_heads: 2,
@@ -113,17 +116,23 @@ impl VlaConfig {
                 ),
             );
         }
-        // Three stride-2 convolutions: the feature map is image / 8 on each side.
-        let (fw, fh) = (self.image_width / 8, self.image_height / 8);
-        if self.image_width % 8 != 0 || self.image_height % 8 != 0 || fw == 0 || fh == 0 {
+        // The feature map has one cell per patch.
+        let p = self.patch as u32;
+        if p == 0
+            || self.image_width % p != 0
+            || self.image_height % p != 0
+            || self.image_width == 0
+            || self.image_height == 0
+        {
             return bad(
                 "image_width",
                 format!(
-                    "{}x{} must be positive multiples of 8",
+                    "{}x{} must be positive multiples of patch = {p}",
                     self.image_width, self.image_height
                 ),
             );
         }
+        let (fw, fh) = (self.image_width / p, self.image_height / p);
         for (field, g) in [
             ("current_grid", self.current_grid),
             ("history_grid", self.history_grid),
@@ -131,7 +140,7 @@ impl VlaConfig {
             if g == 0 || fw as usize % g != 0 || fh as usize % g != 0 {
                 return bad(
                     field,
-                    format!("{g} must divide the {fw}x{fh} feature map (image / 8)"),
+                    format!("{g} must divide the {fw}x{fh} feature map (image / patch)"),
                 );
             }
         }

@@ -11,7 +11,9 @@
 pub mod checkpoint;
 pub mod config;
 pub mod model;
+pub mod ops;
 pub mod oracle;
+pub mod pretrain;
 pub mod prompt;
 pub mod tokenizer;
 pub mod trajectory;

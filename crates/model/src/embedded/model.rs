@@ -90,6 +90,26 @@ impl EmbeddedModel {
         }
     }
 
+    /// Loads a checkpoint directory (`adanav pretrain --out`) with the NaVILA parser at the
+    /// VLN-CE primitives (0.25 m, 15 deg) and greedy decoding.
+    pub fn from_checkpoint(dir: &std::path::Path) -> Result<EmbeddedModel> {
+        let net = super::checkpoint::load_checkpoint(dir)?;
+        Ok(EmbeddedModel::new(
+            net,
+            ParserConfig::default(),
+            GenerationConfig::default(),
+        ))
+    }
+
+    /// The simulator settings this model needs: VLN-CE agent, camera at the checkpoint's
+    /// image size and field of view.
+    pub fn sim_config(&self) -> crate::sim_env::SimEnvConfig {
+        crate::sim_env::SimEnvConfig {
+            camera: super::pretrain::model_camera(self.net.vla.config()),
+            ..Default::default()
+        }
+    }
+
     /// The network.
     pub fn net(&self) -> &LoadedVla {
         &self.net
@@ -144,7 +164,11 @@ impl EmbeddedModel {
         let (hist_tokens, refs): (Tensor, Vec<FrameRef>) = if idx.is_empty() {
             let d = cfg.d_model;
             (
-                Tensor::zeros((0, cfg.history_tokens(), d), candle_core::DType::F32, vla.device())?,
+                Tensor::zeros(
+                    (0, cfg.history_tokens(), d),
+                    candle_core::DType::F32,
+                    vla.device(),
+                )?,
                 Vec::new(),
             )
         } else {
@@ -266,7 +290,10 @@ impl NavModel for EmbeddedModel {
             .collect();
         order.sort_by_key(|o| o.0);
         if order.windows(2).any(|w| w[0].0 == w[1].0) {
-            return Err(adanav::CoreError::config("act", "a slot was requested twice in one call"));
+            return Err(adanav::CoreError::config(
+                "act",
+                "a slot was requested twice in one call",
+            ));
         }
         if let Some(o) = order.iter().find(|o| o.0 >= self.slots.len()) {
             return Err(adanav::CoreError::config("act", format!("no slot {}", o.0)));
@@ -298,7 +325,11 @@ impl NavModel for EmbeddedModel {
                     let parsed = parse_action(&text, parser);
                     let dists: Vec<Vec<f32>> = logits.into_iter().take(ids.len().max(1)).collect();
                     Ok(ActOutput {
-                        actions: if parsed.failed { Vec::new() } else { parsed.actions },
+                        actions: if parsed.failed {
+                            Vec::new()
+                        } else {
+                            parsed.actions
+                        },
                         text,
                         distributions: TokenDistributions::FullLogits(dists),
                         obs_features: slot.obs_features.clone(),
@@ -330,10 +361,16 @@ impl NavModel for EmbeddedModel {
             .collect();
         order.sort_by_key(|o| o.0);
         if order.windows(2).any(|w| w[0].0 == w[1].0) {
-            return Err(adanav::CoreError::config("reason", "a slot was requested twice in one call"));
+            return Err(adanav::CoreError::config(
+                "reason",
+                "a slot was requested twice in one call",
+            ));
         }
         if let Some(o) = order.iter().find(|o| o.0 >= self.slots.len()) {
-            return Err(adanav::CoreError::config("reason", format!("no slot {}", o.0)));
+            return Err(adanav::CoreError::config(
+                "reason",
+                format!("no slot {}", o.0),
+            ));
         }
         let mut work = Vec::with_capacity(order.len());
         let mut it = order.into_iter().peekable();
@@ -371,7 +408,9 @@ impl NavModel for EmbeddedModel {
             outs[k] = Some(r?);
         }
         outs.into_iter()
-            .map(|o| o.ok_or_else(|| adanav::CoreError::config("reason", "a request got no output")))
+            .map(|o| {
+                o.ok_or_else(|| adanav::CoreError::config("reason", "a request got no output"))
+            })
             .collect()
     }
 

@@ -160,8 +160,8 @@ mod tests {
         assert_eq!(history_indices(&cfg, Task::Act, 2), vec![0, 1]);
         assert_eq!(history_indices(&cfg, Task::Act, 10), vec![6, 7, 8, 9]);
         let r = history_indices(&cfg, Task::Reason(ReasoningMode::Summary), 100);
-        assert_eq!(r.len(), 12);
-        assert_eq!((r[0], r[11]), (0, 99));
+        assert_eq!(r.len(), 8);
+        assert_eq!((r[0], r[7]), (0, 99));
         assert!(r.windows(2).all(|w| w[0] < w[1]));
         assert_eq!(
             history_indices(&cfg, Task::Reason(ReasoningMode::Summary), 5),

@@ -1,4 +1,5 @@
-//! The embedded model's decoder: a pre-LayerNorm GPT-style causal transformer over a
+//! The embedded model's decoder: a pre-LayerNorm GPT-style causal transformer (ReLU MLP:
+//! its backward pass is several times cheaper than GELU's on CPU) over a
 //! sequence of input embeddings (text tokens and visual tokens), with a per-layer
 //! key/value cache for incremental decoding.
 //!
@@ -7,7 +8,7 @@
 //! uses the fused CPU kernels. Incremental decoding with the cache computes the same
 //! values as recomputing the whole sequence (tested).
 
-use candle_core::{DType, Device, Module, Tensor, D};
+use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{linear, Linear, VarBuilder};
 
 use crate::error::Result;
@@ -110,7 +111,7 @@ impl Attention {
             att = att.broadcast_add(m)?;
         }
         let att = if train {
-            candle_nn::ops::softmax(&att, D::Minus1)?
+            super::ops::softmax_last_dim(&att)?
         } else {
             candle_nn::ops::softmax_last_dim(&att)?
         };
@@ -146,7 +147,7 @@ impl Block {
         let x = (x + h)?;
         let m = self
             .proj
-            .forward(&self.fc.forward(&self.ln2.forward(&x, train)?)?.gelu()?)?;
+            .forward(&self.fc.forward(&self.ln2.forward(&x, train)?)?.relu()?)?;
         Ok((x + m)?)
     }
 }

@@ -1,10 +1,13 @@
-//! The embedded model's image encoder: three stride-2 convolutions over the RGB frame, then
-//! average pooling to a coarse grid per frame role: many tokens for the current frame, few
-//! for a history frame (NaVid's 64 current / 4 history tokens, scaled down), each projected
-//! to the transformer width with a learned per-cell position embedding.
+//! The embedded model's image encoder, a patch encoder in the ViT style: the frame is cut
+//! into `patch x patch` pixel patches, each embedded by a two-layer MLP (ReLU) into a
+//! feature map of `(H / patch) x (W / patch)` cells, then average-pooled to a coarse grid per
+//! frame role: many tokens for the current frame, few for a history frame (NaVid's 64
+//! current / 4 history tokens, scaled down), each projected to the transformer width with a
+//! learned per-cell position embedding. (A conv stack was tried first: candle's CPU conv
+//! backward made it 5x slower to train than this matmul-only encoder.)
 
 use candle_core::{Device, Module, Tensor};
-use candle_nn::{conv2d, linear, Conv2d, Conv2dConfig, Linear, VarBuilder};
+use candle_nn::{linear, Linear, VarBuilder};
 
 use super::config::VlaConfig;
 use crate::error::{ModelError, Result};
@@ -20,12 +23,11 @@ pub struct FrameTokens {
     pub history: Tensor,
 }
 
-/// The conv encoder.
+/// The patch encoder.
 #[derive(Debug, Clone)]
 pub struct FrameEncoder {
-    c1: Conv2d,
-    c2: Conv2d,
-    c3: Conv2d,
+    patch1: Linear,
+    patch2: Linear,
     cur_proj: Linear,
     hist_proj: Linear,
     cur_pos: Tensor,
@@ -36,17 +38,12 @@ pub struct FrameEncoder {
 impl FrameEncoder {
     /// A new encoder with weights from `vb`.
     pub fn new(cfg: &VlaConfig, vb: VarBuilder) -> Result<FrameEncoder> {
-        let conv = Conv2dConfig {
-            padding: 1,
-            stride: 2,
-            ..Default::default()
-        };
-        let [a, b, c] = cfg.conv_channels;
+        let p = cfg.patch;
+        let [a, c] = cfg.patch_dims;
         let d = cfg.d_model;
         Ok(FrameEncoder {
-            c1: conv2d(3, a, 4, conv, vb.pp("conv1"))?,
-            c2: conv2d(a, b, 4, conv, vb.pp("conv2"))?,
-            c3: conv2d(b, c, 4, conv, vb.pp("conv3"))?,
+            patch1: linear(3 * p * p, a, vb.pp("patch1"))?,
+            patch2: linear(a, c, vb.pp("patch2"))?,
             cur_proj: linear(c, d, vb.pp("cur_proj"))?,
             hist_proj: linear(c, d, vb.pp("hist_proj"))?,
             cur_pos: vb.get_with_hints(
@@ -69,13 +66,17 @@ impl FrameEncoder {
         })
     }
 
-    /// Frames as a `[N, 3, H, W]` tensor scaled to [-0.5, 0.5]. Every frame must have the
-    /// configured size (the error says which one does not).
+    /// Frames as patches `[N * cells, 3 * patch * patch]` scaled to [-0.5, 0.5], cells in
+    /// row-major order. Every frame must have the configured size (the error says which
+    /// one does not).
     pub fn pixels(&self, frames: &[&RgbFrame], device: &Device) -> Result<Tensor> {
-        let (w, h) = (self.cfg.image_width, self.cfg.image_height);
-        let mut data = Vec::with_capacity(frames.len() * (w * h * 3) as usize);
+        let (w, h) = (self.cfg.image_width as usize, self.cfg.image_height as usize);
+        let p = self.cfg.patch;
+        let (gw, gh) = (w / p, h / p);
+        let dim = 3 * p * p;
+        let mut data = vec![0f32; frames.len() * gh * gw * dim];
         for (i, f) in frames.iter().enumerate() {
-            if f.width != w || f.height != h || f.rgb.len() != (w * h * 3) as usize {
+            if f.width as usize != w || f.height as usize != h || f.rgb.len() != w * h * 3 {
                 return Err(ModelError::Config {
                     field: "camera",
                     problem: format!(
@@ -84,30 +85,42 @@ impl FrameEncoder {
                     ),
                 });
             }
-            data.extend(f.rgb.iter().map(|&v| v as f32 / 255.0 - 0.5));
+            let base = i * gh * gw * dim;
+            for y in 0..h {
+                for x in 0..w {
+                    let cell = (y / p) * gw + x / p;
+                    let within = (y % p) * p + x % p;
+                    let src = (y * w + x) * 3;
+                    let dst = base + cell * dim + within * 3;
+                    for c in 0..3 {
+                        data[dst + c] = f.rgb[src + c] as f32 / 255.0 - 0.5;
+                    }
+                }
+            }
         }
-        let t = Tensor::from_vec(data, (frames.len(), h as usize, w as usize, 3), device)?;
-        Ok(t.permute((0, 3, 1, 2))?.contiguous()?)
+        Ok(Tensor::from_vec(data, (frames.len() * gh * gw, dim), device)?)
     }
 
-    /// Encodes pixels `[N, 3, H, W]` into current and history tokens.
-    pub fn forward(&self, pixels: &Tensor) -> Result<FrameTokens> {
-        let x = self.c1.forward(pixels)?.relu()?;
-        let x = self.c2.forward(&x)?.relu()?;
-        let fmap = self.c3.forward(&x)?.relu()?; // [N, C, H/8, W/8]
-        let (n, c, fh, _fw) = fmap.dims4()?;
+    /// Encodes patches (from [`FrameEncoder::pixels`]) into current and history tokens.
+    pub fn forward(&self, patches: &Tensor) -> Result<FrameTokens> {
+        let (w, h) = (self.cfg.image_width as usize, self.cfg.image_height as usize);
+        let p = self.cfg.patch;
+        let (gw, gh) = (w / p, h / p);
+        let cells = patches.dim(0)?;
+        let n = cells / (gw * gh);
+        let fmap = self.patch2.forward(&self.patch1.forward(patches)?.relu()?)?.relu()?;
+        let c = fmap.dim(1)?;
+        let fmap = fmap.reshape((n, gh, gw, c))?;
         let tokens = |grid: usize, proj: &Linear, pos: &Tensor| -> Result<Tensor> {
-            let k = fh / grid;
-            let pooled = if k > 1 {
-                fmap.avg_pool2d(k)?
-            } else {
-                fmap.clone()
-            };
-            let t = pooled
-                .reshape((n, c, grid * grid))?
-                .transpose(1, 2)?
-                .contiguous()?; // [N, g*g, C]
-            Ok(proj.forward(&t)?.broadcast_add(pos)?)
+            let (ky, kx) = (gh / grid, gw / grid);
+            // Average pooling by reshaping the cell grid into blocks.
+            let pooled = fmap
+                .reshape((n, grid, ky, grid, kx, c))?
+                .sum(4)?
+                .sum(2)?
+                .affine(1.0 / (ky * kx) as f64, 0.0)?
+                .reshape((n, grid * grid, c))?;
+            Ok(proj.forward(&pooled)?.broadcast_add(pos)?)
         };
         Ok(FrameTokens {
             current: tokens(self.cfg.current_grid, &self.cur_proj, &self.cur_pos)?,

@@ -1,0 +1,675 @@
+//! Pretraining of the embedded VLA by behaviour cloning with DAgger-style perturbations:
+//! the shortest-path expert is rolled out with random macro-actions injected
+//! ([`super::trajectory`]), and every decision is labelled with the expert's action text
+//! and the oracle's reasoning texts. The model learns, with teacher forcing:
+//!
+//! 1. action texts, with the reasoning memory sampled per example (empty, or texts of
+//!    each mode from this or an earlier decision), so it acts in every trigger regime;
+//! 2. reasoning texts of every mode, from the long frame history.
+//!
+//! Loss = CE(action tokens) + `reason_loss_weight` * CE(reasoning tokens). AdamW with linear
+//! warm-up and cosine decay, global-norm gradient clipping. Batches are groups of whole
+//! trajectories so each rendered frame is encoded once per batch. Resumable: weights,
+//! optimizer moments and the batch counter are checkpointed; every random choice is
+//! derived from (seed, epoch, batch), so an interrupted and resumed run equals an
+//! uninterrupted one.
+//!
+//! Read top to bottom: config, data, batch building, the loop.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use adanav::adamw::{AdamW, AdamWParams};
+use adanav_eval::ReasoningMode;
+use adanav_sim::config::AgentConfig;
+use adanav_sim::housegen::HouseConfig;
+use adanav_sim::render::Camera;
+use candle_core::{Tensor, Var};
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::checkpoint::{init_random, load_checkpoint, save_checkpoint, LoadedVla, WEIGHTS_FILE};
+use super::config::VlaConfig;
+use super::prompt::{build_prompt, history_indices, FrameRef, Memory, Task};
+use super::tokenizer::VlaTokenizer;
+use super::trajectory::{rollouts, RolloutSource, Trajectory, TrajectoryConfig};
+use super::vla::{Piece, Sequence};
+use crate::error::{ModelError, Result};
+use crate::sim_env::RgbFrame;
+
+/// Optimizer state file of a pretraining run.
+pub const OPTIMIZER_FILE: &str = "optimizer.safetensors";
+/// Progress file of a pretraining run.
+pub const STATE_FILE: &str = "pretrain_state.json";
+/// Training log (one JSON object per logged batch).
+pub const LOG_FILE: &str = "pretrain_log.jsonl";
+
+/// Settings of `adanav pretrain` (`configs/pretrain.toml`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PretrainConfig {
+    /// Root seed of initialisation, perturbations and batch order (default 0).
+    pub seed: u64,
+    /// Episodes file to learn from (default `data/r2r/train/train.json.gz`).
+    pub episodes: PathBuf,
+    /// Use only the first N episodes of the file (default: all).
+    pub max_episodes: Option<usize>,
+    /// Architecture.
+    pub model: VlaConfig,
+    /// Expert rollouts and oracle texts.
+    pub trajectory: TrajectoryConfig,
+    /// Passes over the trajectories (default 1).
+    pub epochs: usize,
+    /// Trajectories per batch (default 4).
+    pub trajectories_per_batch: usize,
+    /// Action examples per trajectory per batch: decisions sampled without replacement
+    /// (default 12; all decisions when fewer).
+    pub action_samples: usize,
+    /// Reasoning examples per trajectory per batch (default 3).
+    pub reason_samples: usize,
+    /// Weight of the reasoning loss (default 0.5).
+    pub reason_loss_weight: f64,
+    /// Probability that an example's memory holds no text of a given mode (default 0.4).
+    pub memory_empty_prob: f64,
+    /// Probability that a kept memory text is from the example's own decision rather than
+    /// an earlier one (default 0.5).
+    pub memory_current_prob: f64,
+    /// Peak learning rate (default 1.5e-3).
+    pub lr: f64,
+    /// Warm-up batches (default 100).
+    pub warmup_batches: usize,
+    /// Final learning rate as a fraction of the peak (cosine decay; default 0.05).
+    pub min_lr_ratio: f64,
+    /// AdamW weight decay (default 0.01).
+    pub weight_decay: f64,
+    /// Global gradient-norm clip (default 1.0).
+    pub grad_clip: f64,
+    /// Checkpoint every N batches (default 200).
+    pub checkpoint_every: usize,
+    /// Log every N batches (default 20).
+    pub log_every: usize,
+}
+
+impl Default for PretrainConfig {
+    fn default() -> Self {
+        PretrainConfig {
+            seed: 0,
+            episodes: PathBuf::from("data/r2r/train/train.json.gz"),
+            max_episodes: None,
+            model: VlaConfig::default(),
+            trajectory: TrajectoryConfig::default(),
+            epochs: 1,
+            trajectories_per_batch: 4,
+            action_samples: 12,
+            reason_samples: 3,
+            reason_loss_weight: 0.5,
+            memory_empty_prob: 0.4,
+            memory_current_prob: 0.5,
+            lr: 1.5e-3,
+            warmup_batches: 100,
+            min_lr_ratio: 0.05,
+            weight_decay: 0.01,
+            grad_clip: 1.0,
+            checkpoint_every: 200,
+            log_every: 20,
+        }
+    }
+}
+
+/// What is saved between calls.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PretrainState {
+    /// Batches finished.
+    pub batches_done: usize,
+    /// Total batches of the run.
+    pub total_batches: usize,
+    /// Wall time spent so far over all calls, seconds.
+    pub wall_s: f64,
+}
+
+/// One line of `pretrain_log.jsonl`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PretrainLog {
+    /// Batch index (1-based count of batches done).
+    pub batch: usize,
+    /// Epoch.
+    pub epoch: usize,
+    /// Mean action-token cross-entropy over the logged batches.
+    pub action_loss: f64,
+    /// Mean reasoning-token cross-entropy over the logged batches.
+    pub reason_loss: f64,
+    /// Learning rate of the last batch.
+    pub lr: f64,
+    /// Examples per second over the logged batches.
+    pub examples_per_s: f64,
+    /// Wall time so far, seconds (all calls).
+    pub wall_s: f64,
+}
+
+/// Progress events for a progress bar.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PretrainProgress {
+    /// Expert rollouts: done of total.
+    Rollouts(usize, usize),
+    /// Training batches: done of total, with the last losses.
+    Batch {
+        /// Batches done.
+        done: usize,
+        /// Total batches.
+        total: usize,
+        /// Action loss of the batch.
+        action_loss: f64,
+        /// Reasoning loss of the batch.
+        reason_loss: f64,
+    },
+}
+
+/// Options of one call.
+pub struct PretrainOptions<'a> {
+    /// Run directory (the checkpoint directory).
+    pub out: PathBuf,
+    /// Continue a run in `out`.
+    pub resume: bool,
+    /// Stop after this many batches in this call (tests, time-boxed runs).
+    pub max_batches_this_call: Option<usize>,
+    /// Progress callback.
+    pub progress: &'a (dyn Fn(PretrainProgress) + Sync),
+    /// Free-form description of the run kept in `config.json` (command, data).
+    pub provenance: serde_json::Value,
+}
+
+/// What a call did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PretrainOutcome {
+    /// Batches finished over the whole run.
+    pub batches_done: usize,
+    /// Batches of the whole run.
+    pub total_batches: usize,
+    /// Trajectories learned from.
+    pub trajectories: usize,
+    /// Whether the run is complete.
+    pub finished: bool,
+    /// Wall time over all calls, seconds.
+    pub wall_s: f64,
+}
+
+
+fn file_err(path: &Path, problem: impl std::fmt::Display) -> ModelError {
+    ModelError::Checkpoint {
+        path: path.to_path_buf(),
+        problem: problem.to_string(),
+    }
+}
+
+/// The training examples' tokens of a trajectory (tokenised once).
+struct TokTrajectory {
+    instruction: Vec<u32>,
+    /// Per decision: pose index, action ids, oracle ids per mode (ReasoningMode::ALL order).
+    decisions: Vec<(usize, Vec<u32>, [Vec<u32>; 4])>,
+}
+
+fn tokenize_trajectory(tok: &VlaTokenizer, t: &Trajectory, max_instr: usize) -> Result<TokTrajectory> {
+    let mut instruction = tok.encode(&t.instruction)?;
+    instruction.truncate(max_instr);
+    let mut decisions = Vec::with_capacity(t.decisions.len());
+    for d in &t.decisions {
+        let texts = ReasoningMode::ALL.map(|m| tok.encode(d.oracle.get(m)));
+        let [a, b, c, e] = texts;
+        decisions.push((d.pose_index, tok.encode(&d.action_text)?, [a?, b?, c?, e?]));
+    }
+    Ok(TokTrajectory {
+        instruction,
+        decisions,
+    })
+}
+
+fn mode_slot(m: ReasoningMode) -> usize {
+    ReasoningMode::ALL.iter().position(|x| *x == m).unwrap_or(0)
+}
+
+/// Samples the reasoning memory of an example at decision `j` (`exclude`: a mode whose
+/// text may only come from earlier decisions, the one a reasoning example is generating).
+fn sample_memory(
+    t: &TokTrajectory,
+    j: usize,
+    exclude: Option<ReasoningMode>,
+    cfg: &PretrainConfig,
+    rng: &mut ChaCha8Rng,
+) -> Memory {
+    let mut mem = Memory::default();
+    for m in ReasoningMode::ALL {
+        if rng.random::<f64>() < cfg.memory_empty_prob {
+            continue;
+        }
+        let current_ok = exclude != Some(m);
+        let src = if current_ok && (j == 0 || rng.random::<f64>() < cfg.memory_current_prob) {
+            j
+        } else if j == 0 {
+            continue;
+        } else {
+            rng.random_range(0..j)
+        };
+        mem.set(m, t.decisions[src].2[mode_slot(m)].clone());
+    }
+    mem
+}
+
+/// One built batch: sequences and their targets, for actions and for reasoning.
+struct Batch {
+    frames: Vec<RgbFrame>,
+    act: (Vec<Sequence>, Vec<Vec<(usize, u32)>>),
+    reason: (Vec<Sequence>, Vec<Vec<(usize, u32)>>),
+}
+
+fn with_targets(
+    net: &LoadedVla,
+    mut seq: Sequence,
+    out: &[u32],
+) -> (Sequence, Vec<(usize, u32)>) {
+    let eos = net.tokenizer.special().eos;
+    let start = net.vla.seq_len(&seq);
+    let mut ids = out.to_vec();
+    ids.push(eos);
+    // The hidden state at the last prompt position predicts the first output token.
+    let targets = ids
+        .iter()
+        .enumerate()
+        .map(|(k, &id)| (start - 1 + k, id))
+        .collect();
+    seq.push(Piece::Text(out.to_vec()));
+    (seq, targets)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn build_batch(
+    net: &LoadedVla,
+    cfg: &PretrainConfig,
+    source: &RolloutSource,
+    trajs: &[Trajectory],
+    toks: &[TokTrajectory],
+    members: &[usize],
+    camera: &Camera,
+    rng: &mut ChaCha8Rng,
+) -> Result<Batch> {
+    let special = *net.tokenizer.special();
+    let vcfg = net.vla.config();
+    let mut frames = Vec::new();
+    let mut act = (Vec::new(), Vec::new());
+    let mut reason = (Vec::new(), Vec::new());
+    for &ti in members {
+        let t = &trajs[ti];
+        let tt = &toks[ti];
+        let renderer = source.task(t.episode_index)?.1;
+        let base = frames.len();
+        for pose in &t.poses {
+            let mut rgb = vec![0u8; camera.pixels() * 3];
+            renderer
+                .render_rgb(pose, camera, &mut rgb)
+                .map_err(|e| ModelError::Data {
+                    episode_id: t.episode_id.clone(),
+                    problem: e.to_string(),
+                })?;
+            frames.push(RgbFrame {
+                width: camera.width,
+                height: camera.height,
+                rgb,
+            });
+        }
+        let n = tt.decisions.len();
+        if n == 0 {
+            continue;
+        }
+        let prompt_at = |j: usize, task: Task, mem: &Memory| -> Sequence {
+            let p = tt.decisions[j].0;
+            let hist: Vec<FrameRef> = history_indices(vcfg, task, p)
+                .into_iter()
+                .map(|i| FrameRef {
+                    frame: base + i,
+                    step: i,
+                })
+                .collect();
+            let cur = FrameRef {
+                frame: base + p,
+                step: p,
+            };
+            build_prompt(&special, &tt.instruction, mem, &hist, cur, task)
+        };
+        let mut order: Vec<usize> = (0..n).collect();
+        order.shuffle(rng);
+        for &j in order.iter().take(cfg.action_samples) {
+            let mem = sample_memory(tt, j, None, cfg, rng);
+            let (s, tg) = with_targets(net, prompt_at(j, Task::Act, &mem), &tt.decisions[j].1);
+            act.0.push(s);
+            act.1.push(tg);
+        }
+        for _ in 0..cfg.reason_samples {
+            let j = rng.random_range(0..n);
+            let mode = ReasoningMode::ALL[rng.random_range(0..ReasoningMode::ALL.len())];
+            let mem = sample_memory(tt, j, Some(mode), cfg, rng);
+            let target = &tt.decisions[j].2[mode_slot(mode)];
+            let (s, tg) = with_targets(net, prompt_at(j, Task::Reason(mode), &mem), target);
+            reason.0.push(s);
+            reason.1.push(tg);
+        }
+    }
+    Ok(Batch {
+        frames,
+        act,
+        reason,
+    })
+}
+
+/// Learning rate at batch `b` (0-based) of `total`: linear warm-up, cosine decay.
+pub fn lr_at(cfg: &PretrainConfig, b: usize, total: usize) -> f64 {
+    if b < cfg.warmup_batches {
+        return cfg.lr * (b + 1) as f64 / cfg.warmup_batches as f64;
+    }
+    let span = total.saturating_sub(cfg.warmup_batches).max(1) as f64;
+    let x = ((b - cfg.warmup_batches) as f64 / span).min(1.0);
+    let lo = cfg.lr * cfg.min_lr_ratio;
+    lo + 0.5 * (cfg.lr - lo) * (1.0 + (std::f64::consts::PI * x).cos())
+}
+
+fn sorted_vars(net: &LoadedVla) -> Result<Vec<Var>> {
+    let data = net
+        .varmap
+        .data()
+        .lock()
+        .map_err(|_| ModelError::Tensor("variable map lock poisoned".into()))?;
+    let mut named: Vec<(&String, &Var)> = data.iter().collect();
+    named.sort_by(|a, b| a.0.cmp(b.0));
+    Ok(named.into_iter().map(|(_, v)| v.clone()).collect())
+}
+
+fn clip_grads(
+    grads: &mut candle_core::backprop::GradStore,
+    vars: &[Var],
+    max_norm: f64,
+) -> Result<f64> {
+    let mut sq = 0f64;
+    for v in vars {
+        if let Some(g) = grads.get(v.as_tensor()) {
+            sq += g.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
+        }
+    }
+    let norm = sq.sqrt();
+    if max_norm > 0.0 && norm > max_norm {
+        let s = max_norm / (norm + 1e-6);
+        for v in vars {
+            if let Some(g) = grads.remove(v.as_tensor()) {
+                grads.insert(v.as_tensor(), (g * s)?);
+            }
+        }
+    }
+    Ok(norm)
+}
+
+/// The model camera of a config.
+pub fn model_camera(cfg: &VlaConfig) -> Camera {
+    Camera {
+        hfov_deg: cfg.hfov_deg,
+        ..Camera::with_size(cfg.image_width, cfg.image_height)
+    }
+}
+
+/// The trajectories of a run (deterministic in the config).
+pub fn build_trajectories(
+    cfg: &PretrainConfig,
+    progress: &(dyn Fn(PretrainProgress) + Sync),
+) -> Result<(RolloutSource, Vec<Trajectory>)> {
+    let file = adanav_sim::read_episodes(&cfg.episodes)
+        .map_err(|e| file_err(&cfg.episodes, format!("cannot read the episodes: {e}")))?;
+    let mut episodes = file.episodes;
+    if let Some(n) = cfg.max_episodes {
+        episodes.truncate(n);
+    }
+    if episodes.is_empty() {
+        return Err(file_err(&cfg.episodes, "no episodes to learn from"));
+    }
+    let source = RolloutSource::new(episodes, AgentConfig::default(), &HouseConfig::default())?;
+    let n = source.episodes().len();
+    let indices: Vec<usize> = (0..n).collect();
+    let trajs = rollouts(&source, &indices, &cfg.trajectory, cfg.seed, &|done| {
+        progress(PretrainProgress::Rollouts(done, n))
+    })?;
+    Ok((source, trajs))
+}
+
+/// Runs (or continues) pretraining into `opts.out`.
+pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<PretrainOutcome> {
+    let t_call = Instant::now();
+    cfg.model.validate()?;
+    if cfg.trajectories_per_batch == 0 || cfg.epochs == 0 {
+        return Err(ModelError::Config {
+            field: "trajectories_per_batch",
+            problem: "trajectories_per_batch and epochs must be positive".into(),
+        });
+    }
+    let out = &opts.out;
+    let state_path = out.join(STATE_FILE);
+    let exists = state_path.is_file();
+    if exists && !opts.resume {
+        return Err(file_err(
+            out,
+            "holds a pretraining run already: pass --resume to continue it, or choose another --out",
+        ));
+    }
+    let t_roll = Instant::now();
+    let (source, trajs) = build_trajectories(cfg, opts.progress)?;
+    if std::env::var_os("ADANAV_PROFILE").is_some() {
+        eprintln!("rollouts {:.2}s", t_roll.elapsed().as_secs_f64());
+    }
+    let per_epoch = trajs.len().div_ceil(cfg.trajectories_per_batch);
+    let total = per_epoch * cfg.epochs;
+
+    // Model, optimizer and progress: fresh or restored.
+    let (net, mut state) = if exists {
+        let text = std::fs::read_to_string(&state_path).map_err(|e| file_err(&state_path, e))?;
+        let state: PretrainState =
+            serde_json::from_str(&text).map_err(|e| file_err(&state_path, e))?;
+        if state.total_batches != total {
+            return Err(file_err(
+                &state_path,
+                format!(
+                    "the run has {} batches but this config gives {total}: resume with the config it was started with",
+                    state.total_batches
+                ),
+            ));
+        }
+        (load_checkpoint(out)?, state)
+    } else {
+        let texts = trajs.iter().flat_map(|t| {
+            std::iter::once(t.instruction.as_str()).chain(t.decisions.iter().flat_map(|d| {
+                std::iter::once(d.action_text.as_str())
+                    .chain(ReasoningMode::ALL.iter().map(|m| d.oracle.get(*m)))
+            }))
+        });
+        let tok = VlaTokenizer::build(texts)?;
+        let net = init_random(&cfg.model, tok, cfg.seed, serde_json::Value::Null)?;
+        (
+            net,
+            PretrainState {
+                batches_done: 0,
+                total_batches: total,
+                wall_s: 0.0,
+            },
+        )
+    };
+    let vars = sorted_vars(&net)?;
+    let mut opt = AdamW::new(
+        vars.clone(),
+        AdamWParams {
+            lr: cfg.lr,
+            beta1: 0.9,
+            beta2: 0.95,
+            eps: 1e-8,
+            weight_decay: cfg.weight_decay,
+        },
+    )
+    .map_err(|e| ModelError::Tensor(e.to_string()))?;
+    if exists {
+        let p = out.join(OPTIMIZER_FILE);
+        let tensors = candle_core::safetensors::load(&p, &candle_core::Device::Cpu)
+            .map_err(|e| file_err(&p, format!("cannot read the optimizer state: {e}")))?;
+        opt.load_state(&tensors, state.batches_done as u64, &p)
+            .map_err(|e| file_err(&p, e))?;
+    }
+    let toks: Vec<TokTrajectory> = trajs
+        .iter()
+        .map(|t| tokenize_trajectory(&net.tokenizer, t, cfg.model.max_instruction_tokens))
+        .collect::<Result<_>>()?;
+    let camera = model_camera(&cfg.model);
+    let wall_before = state.wall_s;
+    let save = |net: &mut LoadedVla, opt: &AdamW, state: &PretrainState| -> Result<()> {
+        net.config.training = serde_json::json!({
+            "provenance": opts.provenance,
+            "pretrain": cfg,
+            "batches_done": state.batches_done,
+            "total_batches": state.total_batches,
+            "trajectories": trajs.len(),
+            "wall_s": state.wall_s,
+        });
+        save_checkpoint(out, net)?;
+        let p = out.join(OPTIMIZER_FILE);
+        let tmp = out.join(format!("{OPTIMIZER_FILE}.tmp"));
+        candle_core::safetensors::save(&opt.state_tensors(), &tmp)
+            .map_err(|e| file_err(&tmp, e))?;
+        std::fs::rename(&tmp, &p).map_err(|e| file_err(&p, e))?;
+        let json = serde_json::to_string_pretty(state).map_err(|e| file_err(&state_path, e))?;
+        adanav_sim::write_atomic(&state_path, json.as_bytes()).map_err(|e| file_err(&state_path, e))
+    };
+    let mut net = net;
+    if exists {
+        // Log lines written after the last checkpoint belong to batches that will rerun.
+        truncate_log(&out.join(LOG_FILE), state.batches_done)?;
+    } else {
+        save(&mut net, &opt, &state)?;
+    }
+
+    let mut calls_batches = 0usize;
+    let (mut acc_a, mut acc_r, mut acc_n, mut acc_ex) = (0f64, 0f64, 0usize, 0usize);
+    let mut t_log = Instant::now();
+    while state.batches_done < total {
+        if opts
+            .max_batches_this_call
+            .is_some_and(|m| calls_batches >= m)
+        {
+            break;
+        }
+        let b = state.batches_done;
+        let epoch = b / per_epoch;
+        let within = b % per_epoch;
+        // The epoch's trajectory order, then this batch's members.
+        let mut order: Vec<usize> = (0..trajs.len()).collect();
+        order.shuffle(&mut ChaCha8Rng::seed_from_u64(
+            cfg.seed ^ (0x9e37_79b9_7f4a_7c15u64.wrapping_mul(epoch as u64 + 1)),
+        ));
+        let lo = within * cfg.trajectories_per_batch;
+        let members = &order[lo..(lo + cfg.trajectories_per_batch).min(order.len())];
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(1_000_003 * (b as u64 + 1)));
+        let tp = Instant::now();
+        let batch = build_batch(&net, cfg, &source, &trajs, &toks, members, &camera, &mut rng)?;
+        let t_build = tp.elapsed().as_secs_f64();
+        if batch.act.0.is_empty() {
+            state.batches_done += 1;
+            continue;
+        }
+        let refs: Vec<&RgbFrame> = batch.frames.iter().collect();
+        let px = net.vla.vision().pixels(&refs, net.vla.device())?;
+        let ft = net.vla.vision().forward(&px)?;
+        let pad = net.tokenizer.special().pad;
+        let la = net.vla.loss(&batch.act.0, &batch.act.1, Some(&ft), pad)?;
+        let total_loss: Tensor;
+        let lr_val;
+        let la_v = la.to_scalar::<f32>()? as f64;
+        let mut lr_v = 0f64;
+        if batch.reason.0.is_empty() {
+            total_loss = la;
+        } else {
+            let lr_ = net.vla.loss(&batch.reason.0, &batch.reason.1, Some(&ft), pad)?;
+            lr_v = lr_.to_scalar::<f32>()? as f64;
+            total_loss = (la + (lr_ * cfg.reason_loss_weight)?)?;
+        }
+        let t_fwd = tp.elapsed().as_secs_f64();
+        let mut grads = total_loss.backward()?;
+        let t_bwd = tp.elapsed().as_secs_f64();
+        clip_grads(&mut grads, &vars, cfg.grad_clip)?;
+        lr_val = lr_at(cfg, b, total);
+        opt.set_lr(lr_val);
+        opt.step(Some(&grads))
+            .map_err(|e| ModelError::Tensor(e.to_string()))?;
+        if std::env::var_os("ADANAV_PROFILE").is_some() {
+            eprintln!("batch {b}: build {t_build:.3}s fwd {:.3}s bwd {:.3}s opt {:.3}s frames {} act {} reason {}", t_fwd - t_build, t_bwd - t_fwd, tp.elapsed().as_secs_f64() - t_bwd, batch.frames.len(), batch.act.0.len(), batch.reason.0.len());
+        }
+        state.batches_done += 1;
+        calls_batches += 1;
+        acc_a += la_v;
+        acc_r += lr_v;
+        acc_n += 1;
+        acc_ex += batch.act.0.len() + batch.reason.0.len();
+        state.wall_s = wall_before + t_call.elapsed().as_secs_f64();
+        (opts.progress)(PretrainProgress::Batch {
+            done: state.batches_done,
+            total,
+            action_loss: la_v,
+            reason_loss: lr_v,
+        });
+        if state.batches_done % cfg.log_every.max(1) == 0 || state.batches_done == total {
+            let line = PretrainLog {
+                batch: state.batches_done,
+                epoch,
+                action_loss: acc_a / acc_n as f64,
+                reason_loss: acc_r / acc_n as f64,
+                lr: lr_val,
+                examples_per_s: acc_ex as f64 / t_log.elapsed().as_secs_f64().max(1e-9),
+                wall_s: state.wall_s,
+            };
+            append_log(&out.join(LOG_FILE), &line)?;
+            (acc_a, acc_r, acc_n, acc_ex) = (0.0, 0.0, 0, 0);
+            t_log = Instant::now();
+        }
+        if state.batches_done % cfg.checkpoint_every.max(1) == 0 || state.batches_done == total {
+            save(&mut net, &opt, &state)?;
+        }
+    }
+    state.wall_s = wall_before + t_call.elapsed().as_secs_f64();
+    save(&mut net, &opt, &state)?;
+    debug_assert!(out.join(WEIGHTS_FILE).is_file());
+    Ok(PretrainOutcome {
+        batches_done: state.batches_done,
+        total_batches: total,
+        trajectories: trajs.len(),
+        finished: state.batches_done >= total,
+        wall_s: state.wall_s,
+    })
+}
+
+fn append_log(path: &Path, line: &PretrainLog) -> Result<()> {
+    use std::io::Write as _;
+    let json = serde_json::to_string(line).map_err(|e| file_err(path, e))?;
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .map_err(|e| file_err(path, e))?;
+    writeln!(f, "{json}").map_err(|e| file_err(path, e))
+}
+
+fn truncate_log(path: &Path, batches_done: usize) -> Result<()> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(());
+    };
+    let kept: Vec<&str> = text
+        .lines()
+        .filter(|l| {
+            serde_json::from_str::<PretrainLog>(l).is_ok_and(|x| x.batch <= batches_done)
+        })
+        .collect();
+    let mut body = kept.join("\n");
+    if !body.is_empty() {
+        body.push('\n');
+    }
+    adanav_sim::write_atomic(path, body.as_bytes()).map_err(|e| file_err(path, e))
+}

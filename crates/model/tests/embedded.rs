@@ -1,0 +1,341 @@
+//! The embedded VLA on a tiny random model: loading, the exactness of its entropy output,
+//! cached decoding, reasoning entering the context, and the checkpoint round trip.
+
+use adanav::{
+    action_entropy, ActRequest, EntropyBound, EpisodeStart, NavModel, ReasonRequest,
+    TokenDistributions,
+};
+use adanav_eval::ReasoningMode;
+use adanav_model::embedded::checkpoint::{init_random, load_checkpoint, save_checkpoint};
+use adanav_model::embedded::prompt::{build_prompt, FrameRef, Memory, Task};
+use adanav_model::embedded::vision::test_frame;
+use adanav_model::embedded::{EmbeddedModel, GenerationConfig, VlaConfig, VlaTokenizer};
+use adanav_model::ParserConfig;
+use candle_core::IndexOp;
+
+const CORPUS: &[&str] = &[
+    "walk past the red sofa and stop near the blue table .",
+    "move forward 25 cm",
+    "move forward 50 cm",
+    "move forward 75 cm",
+    "turn left 15 degrees",
+    "turn right 45 degrees",
+    "turn left 30 degrees",
+    "stop",
+    "i am in the kitchen . i see the red sofa on my left .",
+    "done 1 of 2 . now : stop near the blue table .",
+    "i am off track . the path is behind me . i should turn around .",
+];
+
+fn tiny(seed: u64) -> adanav_model::embedded::LoadedVla {
+    let tok = VlaTokenizer::build(CORPUS.iter().copied()).unwrap();
+    init_random(&VlaConfig::tiny(), tok, seed, serde_json::Value::Null).unwrap()
+}
+
+fn start(id: &str) -> EpisodeStart {
+    EpisodeStart {
+        episode_id: id.to_string(),
+        instruction: "Walk past the red sofa and stop near the blue table.".to_string(),
+        seed: 7,
+    }
+}
+
+#[test]
+fn entropy_is_the_exact_softmax_entropy_of_the_generated_tokens() {
+    let net = tiny(1);
+    // Recompute the first generated token's logits directly from the prompt.
+    let tok = net.tokenizer.clone();
+    let special = *tok.special();
+    let frame = test_frame(32, 32, 3);
+    let vla = &net.vla;
+    let px = vla.vision().pixels(&[&frame], vla.device()).unwrap();
+    let ft = vla.vision().forward(&px).unwrap();
+    let instr = tok.encode(&start("e").instruction).unwrap();
+    let prompt = build_prompt(
+        &special,
+        &instr,
+        &Memory::default(),
+        &[],
+        FrameRef { frame: 0, step: 0 },
+        Task::Act,
+    );
+    let x = vla.embed(&[prompt.clone()], Some(&ft), special.pad, 0).unwrap();
+    let h = vla.hidden(&x, None, false).unwrap();
+    let t = h.dim(1).unwrap();
+    let direct = vla
+        .logits(&h.i((0, t - 1)).unwrap().unsqueeze(0).unwrap())
+        .unwrap()
+        .squeeze(0)
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    let mut model = EmbeddedModel::new(net, ParserConfig::default(), GenerationConfig::default());
+    model.begin(&[start("e")]).unwrap();
+    let out = model
+        .act(&[ActRequest {
+            slot: 0,
+            obs: &frame,
+        }])
+        .unwrap();
+    let TokenDistributions::FullLogits(d) = &out[0].distributions else {
+        panic!("the embedded model must return full logits");
+    };
+    assert_eq!(d[0].len(), model.net().tokenizer.vocab_size());
+    for (a, b) in d[0].iter().zip(&direct) {
+        assert!((a - b).abs() < 1e-4, "logits differ: {a} vs {b}");
+    }
+    // Entropy from the model output equals -sum p ln p of a softmax computed here.
+    let m = direct.iter().cloned().fold(f32::NEG_INFINITY, f32::max) as f64;
+    let z: f64 = direct.iter().map(|&l| (l as f64 - m).exp()).sum();
+    let h0: f64 = direct
+        .iter()
+        .map(|&l| {
+            let p = (l as f64 - m).exp() / z;
+            if p > 0.0 {
+                -p * p.ln()
+            } else {
+                0.0
+            }
+        })
+        .sum();
+    let single = TokenDistributions::FullLogits(vec![d[0].clone()]);
+    let e = action_entropy(&single, EntropyBound::Lower);
+    assert!(e.exact);
+    assert!((e.value - h0).abs() < 1e-6, "{} vs {h0}", e.value);
+    assert!(h0 > 0.0 && h0 <= (d[0].len() as f64).ln() + 1e-9);
+}
+
+#[test]
+fn cached_generation_equals_full_recomputation() {
+    let net = tiny(2);
+    let special = *net.tokenizer.special();
+    let vla = &net.vla;
+    let frame = test_frame(32, 32, 9);
+    let px = vla.vision().pixels(&[&frame], vla.device()).unwrap();
+    let ft = vla.vision().forward(&px).unwrap();
+    let instr = net.tokenizer.encode("walk past the red sofa").unwrap();
+    let prompt = build_prompt(
+        &special,
+        &instr,
+        &Memory::default(),
+        &[],
+        FrameRef { frame: 0, step: 0 },
+        Task::Reason(ReasoningMode::Description),
+    );
+    // Force 6 tokens (never EOS) so several cached steps run.
+    let eos = special.eos;
+    let mut pick = |l: &[f32]| {
+        let mut best = 0usize;
+        for (i, &x) in l.iter().enumerate() {
+            if i as u32 != eos && x > l[best] {
+                best = i;
+            }
+        }
+        if best as u32 == eos {
+            best = 4;
+        }
+        best as u32
+    };
+    let (ids, logits) = vla.generate(&prompt, Some(&ft), eos, 6, &mut pick).unwrap();
+    assert_eq!(ids.len(), 6);
+    // Recompute every step from scratch without a cache.
+    for k in 0..ids.len() {
+        let mut seq = prompt.clone();
+        seq.push(adanav_model::embedded::vla::Piece::Text(ids[..k].to_vec()));
+        let x = vla.embed(&[seq], Some(&ft), special.pad, 0).unwrap();
+        let h = vla.hidden(&x, None, false).unwrap();
+        let t = h.dim(1).unwrap();
+        let full = vla
+            .logits(&h.i((0, t - 1)).unwrap().unsqueeze(0).unwrap())
+            .unwrap()
+            .squeeze(0)
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let diff = full
+            .iter()
+            .zip(&logits[k])
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(diff < 1e-4, "step {k}: max logit diff {diff}");
+    }
+}
+
+#[test]
+fn reasoning_text_enters_the_context_and_changes_the_action_distribution() {
+    let frame = test_frame(32, 32, 5);
+    let mut model = EmbeddedModel::new(tiny(3), ParserConfig::default(), GenerationConfig::default());
+    model.begin(&[start("a"), start("b")]).unwrap();
+    let reqs = [
+        ActRequest {
+            slot: 0,
+            obs: &frame,
+        },
+        ActRequest {
+            slot: 1,
+            obs: &frame,
+        },
+    ];
+    let first = model.act(&reqs).unwrap();
+    let TokenDistributions::FullLogits(a0) = &first[0].distributions else {
+        panic!()
+    };
+    let TokenDistributions::FullLogits(b0) = &first[1].distributions else {
+        panic!()
+    };
+    assert_eq!(a0[0], b0[0], "identical slots must act identically");
+    let r = model
+        .reason(&[ReasonRequest {
+            slot: 0,
+            mode: ReasoningMode::Summary,
+        }])
+        .unwrap();
+    assert!(r[0].tokens >= 1);
+    assert!(!model.memory_texts(0).unwrap().is_empty());
+    assert!(model.memory_texts(1).unwrap().is_empty());
+    // Re-act at the same step (the agent's act -> reason -> act): slot 0 now reads its
+    // reasoning, slot 1 reads nothing new.
+    let again = model.act(&reqs).unwrap();
+    let TokenDistributions::FullLogits(a1) = &again[0].distributions else {
+        panic!()
+    };
+    let diff = a1[0]
+        .iter()
+        .zip(&a0[0])
+        .map(|(x, y)| (x - y).abs())
+        .fold(0f32, f32::max);
+    assert!(diff > 1e-4, "the reasoning text did not change the action logits");
+}
+
+#[test]
+fn checkpoint_round_trip_and_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let net = tiny(4);
+    save_checkpoint(dir.path(), &net).unwrap();
+    let back = load_checkpoint(dir.path()).unwrap();
+    assert_eq!(back.config, net.config);
+    assert_eq!(back.tokenizer.vocab_size(), net.tokenizer.vocab_size());
+    let frame = test_frame(32, 32, 1);
+    let mut m1 = EmbeddedModel::new(net, ParserConfig::default(), GenerationConfig::default());
+    let mut m2 = EmbeddedModel::new(back, ParserConfig::default(), GenerationConfig::default());
+    for m in [&mut m1, &mut m2] {
+        m.begin(&[start("x")]).unwrap();
+    }
+    let req = [ActRequest {
+        slot: 0,
+        obs: &frame,
+    }];
+    let o1 = m1.act(&req).unwrap();
+    let o2 = m2.act(&req).unwrap();
+    assert_eq!(o1[0].text, o2[0].text);
+    assert_eq!(o1[0].distributions, o2[0].distributions);
+    // Same seed, same initial weights.
+    let a = tiny(4);
+    let b = tiny(4);
+    let c = tiny(5);
+    let probe = |n: &adanav_model::embedded::LoadedVla| {
+        n.vla.embed_tokens(&[5]).unwrap().to_vec2::<f32>().unwrap()
+    };
+    assert_eq!(probe(&a), probe(&b));
+    assert_ne!(probe(&a), probe(&c));
+    // Errors name the file.
+    std::fs::remove_file(dir.path().join("model.safetensors")).unwrap();
+    let e = load_checkpoint(dir.path()).unwrap_err().to_string();
+    assert!(e.contains("model.safetensors"), "{e}");
+    let empty = tempfile::tempdir().unwrap();
+    let e = load_checkpoint(empty.path()).unwrap_err().to_string();
+    assert!(e.contains("config.json") && e.contains("adanav pretrain"), "{e}");
+    // A frame of the wrong size is refused with the sizes named.
+    let mut m3 = EmbeddedModel::new(tiny(6), ParserConfig::default(), GenerationConfig::default());
+    m3.begin(&[start("y")]).unwrap();
+    let big = test_frame(64, 64, 0);
+    let e = m3
+        .act(&[ActRequest {
+            slot: 0,
+            obs: &big,
+        }])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("64x64") && e.contains("32x32"), "{e}");
+}
+
+/// Pretraining on a tiny dataset: losses are finite, the checkpoint loads and acts, and an
+/// interrupted + resumed run equals an uninterrupted one bit for bit.
+#[test]
+fn pretrain_runs_resumes_exactly_and_loads() {
+    use adanav_model::embedded::pretrain::{pretrain, PretrainConfig, PretrainOptions, LOG_FILE};
+    use adanav_sim::dataset::{generate_dataset, DatasetConfig};
+    let data = tempfile::tempdir().unwrap();
+    let dcfg = DatasetConfig {
+        train_episodes: 3,
+        val_seen_episodes: 0,
+        val_unseen_episodes: 0,
+        train_houses: 1,
+        val_unseen_houses: 0,
+        ..DatasetConfig::default()
+    };
+    generate_dataset(&dcfg, data.path(), &|_| {}).unwrap();
+    let mut model = VlaConfig::tiny();
+    model.image_width = 32;
+    let cfg = PretrainConfig {
+        episodes: data.path().join("r2r/train/train.json.gz"),
+        model,
+        epochs: 2,
+        trajectories_per_batch: 2,
+        action_samples: 4,
+        reason_samples: 2,
+        warmup_batches: 1,
+        checkpoint_every: 1,
+        log_every: 1,
+        ..PretrainConfig::default()
+    };
+    let run = |out: &std::path::Path, resume: bool, max: Option<usize>| {
+        pretrain(
+            &cfg,
+            &PretrainOptions {
+                out: out.to_path_buf(),
+                resume,
+                max_batches_this_call: max,
+                progress: &|_| {},
+                provenance: serde_json::json!({"test": true}),
+            },
+        )
+        .unwrap()
+    };
+    let a = tempfile::tempdir().unwrap();
+    let full = run(a.path(), false, None);
+    assert!(full.finished);
+    assert_eq!(full.total_batches, 4); // 3 trajectories / 2 per batch = 2 batches x 2 epochs
+    let b = tempfile::tempdir().unwrap();
+    let part = run(b.path(), false, Some(1));
+    assert!(!part.finished);
+    // Without --resume an existing run is refused.
+    let again = pretrain(
+        &cfg,
+        &PretrainOptions {
+            out: b.path().to_path_buf(),
+            resume: false,
+            max_batches_this_call: None,
+            progress: &|_| {},
+            provenance: serde_json::Value::Null,
+        },
+    );
+    assert!(again.unwrap_err().to_string().contains("--resume"));
+    let rest = run(b.path(), true, None);
+    assert!(rest.finished);
+    let wa = std::fs::read(a.path().join("model.safetensors")).unwrap();
+    let wb = std::fs::read(b.path().join("model.safetensors")).unwrap();
+    assert!(wa == wb, "resumed weights differ from the uninterrupted run");
+    let log = std::fs::read_to_string(a.path().join(LOG_FILE)).unwrap();
+    let lines: Vec<serde_json::Value> = log.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), 4);
+    for l in &lines {
+        let la = l["action_loss"].as_f64().unwrap();
+        assert!(la.is_finite() && la > 0.0);
+    }
+    let mut m = EmbeddedModel::from_checkpoint(a.path()).unwrap();
+    m.begin(&[start("z")]).unwrap();
+    let f = test_frame(32, 32, 2);
+    let out = m.act(&[ActRequest { slot: 0, obs: &f }]).unwrap();
+    assert!(out[0].tokens >= 1);
+}
