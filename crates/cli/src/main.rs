@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod cmd;
+mod study;
 
 /// AdaNav: uncertainty-adaptive reasoning for vision-language navigation (VLN-CE).
 #[derive(Parser)]
@@ -33,10 +34,18 @@ enum Command {
     Train(cmd::train::Args),
     /// Pretrain the embedded VLA by behaviour cloning on expert trajectories (resumable).
     Pretrain(cmd::pretrain::Args),
+    /// Run the AdaNav study (calibrate, train, seven variants) and write the report (resumable).
+    Demo(cmd::demo::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if matches!(
+        cli.command,
+        Command::Eval(_) | Command::Train(_) | Command::Calibrate(_) | Command::Demo(_)
+    ) {
+        adanav_model::embedded::configure_inference_threads();
+    }
     let result = match cli.command {
         Command::Generate(a) => cmd::generate::run(a),
         Command::Render(a) => cmd::render::run(a),
@@ -46,6 +55,7 @@ fn main() -> ExitCode {
         Command::Calibrate(a) => cmd::calibrate::run(a),
         Command::Train(a) => cmd::train::run(a),
         Command::Pretrain(a) => cmd::pretrain::run(a),
+        Command::Demo(a) => cmd::demo::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

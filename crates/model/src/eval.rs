@@ -26,7 +26,7 @@ use crate::openai::ClientStats;
 use crate::sim_env::{RgbFrame, SimEnvConfig, SimEnvSource};
 
 /// When the agent reasons.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Reasoning {
     /// Never.
     None,
@@ -34,6 +34,8 @@ pub enum Reasoning {
     Always,
     /// Every N decision steps, starting at the first.
     Every(u32),
+    /// At each decision step with this probability (the "random, matched rate" baseline).
+    Random(f64),
 }
 
 impl std::str::FromStr for Reasoning {
@@ -42,12 +44,21 @@ impl std::str::FromStr for Reasoning {
         match s {
             "none" => Ok(Reasoning::None),
             "always" => Ok(Reasoning::Always),
-            _ => s
-                .strip_prefix("every-")
-                .and_then(|n| n.parse::<u32>().ok())
-                .filter(|n| *n >= 1)
-                .map(Reasoning::Every)
-                .ok_or_else(|| format!("`{s}`: use none, always or every-N (N >= 1)")),
+            _ => {
+                if let Some(r) = s.strip_prefix("random-") {
+                    return r
+                        .parse::<f64>()
+                        .ok()
+                        .filter(|r| (0.0..=1.0).contains(r))
+                        .map(Reasoning::Random)
+                        .ok_or_else(|| format!("`{s}`: random-P needs P in [0, 1]"));
+                }
+                s.strip_prefix("every-")
+                    .and_then(|n| n.parse::<u32>().ok())
+                    .filter(|n| *n >= 1)
+                    .map(Reasoning::Every)
+                    .ok_or_else(|| format!("`{s}`: use none, always, every-N (N >= 1) or random-P"))
+            }
         }
     }
 }
@@ -192,7 +203,12 @@ impl StepThroughput {
                 .metrics
                 .map(|m| m.steps_taken as u64)
                 .unwrap_or(r.steps.len() as u64);
-            for s in &r.steps {
+            // Steps that only drained queued primitives made no model call.
+            for s in r
+                .steps
+                .iter()
+                .filter(|s| s.action_text.is_some() || s.entropy.is_some())
+            {
                 t.decisions += 1;
                 a_tok += s.action_tokens as u64;
                 if s.mode.is_some() {
@@ -403,6 +419,11 @@ pub fn run_eval<M: NavModel<Obs = RgbFrame>>(
                 Reasoning::None => heuristic(TriggerKind::None, 1),
                 Reasoning::Always => heuristic(TriggerKind::Always, 1),
                 Reasoning::Every(n) => heuristic(TriggerKind::Interval, n),
+                Reasoning::Random(rate) => TriggerConfig {
+                    kind: TriggerKind::Random,
+                    random_rate: rate,
+                    ..TriggerConfig::default()
+                },
             };
             (cfg, 1.0, None, PriorConfig::default())
         }

@@ -98,6 +98,21 @@ impl StepAcc {
     }
 }
 
+/// The steps of `r` at which the model was called (action text, entropy or reasoning
+/// recorded): the decision steps. Steps that only executed primitives queued by an earlier
+/// action text are left out. Records without any model detail (external agents scored by
+/// `adanav score`) count every step.
+pub fn decision_steps(r: &EpisodeRecord) -> Vec<&adanav_eval::StepRecord> {
+    let decided = |s: &&adanav_eval::StepRecord| {
+        s.action_text.is_some() || s.entropy.is_some() || s.mode.is_some()
+    };
+    if r.steps.iter().any(|s| decided(&s)) {
+        r.steps.iter().filter(decided).collect()
+    } else {
+        r.steps.iter().collect()
+    }
+}
+
 /// Fig. 3: mean action entropy ([`StepRecord::entropy`](adanav_eval::StepRecord)) at each
 /// decision step, separately over successful and failed episodes. Non-finite entropies are
 /// skipped like missing ones. Every record must be scored.
@@ -112,7 +127,7 @@ pub fn entropy_by_step(records: &[EpisodeRecord]) -> Result<EntropyCurves> {
             n_failure += 1;
             &mut bad
         };
-        for (i, s) in r.steps.iter().enumerate() {
+        for (i, s) in decision_steps(r).into_iter().enumerate() {
             match s.entropy.filter(|h| h.is_finite()) {
                 Some(h) => acc.add(i, h),
                 None => skipped += 1,
@@ -189,7 +204,11 @@ fn check_bin(bin: usize) -> Result<()> {
 /// steps, by mode. Bins run from step 0 to the longest episode, empty bins included.
 pub fn mode_by_step(records: &[EpisodeRecord], bin: usize) -> Result<Vec<ModeBin>> {
     check_bin(bin)?;
-    let longest = records.iter().map(|r| r.steps.len()).max().unwrap_or(0);
+    let longest = records
+        .iter()
+        .map(|r| decision_steps(r).len())
+        .max()
+        .unwrap_or(0);
     let mut bins: Vec<ModeBin> = (0..longest.div_ceil(bin))
         .map(|b| ModeBin {
             step_start: b * bin,
@@ -199,7 +218,7 @@ pub fn mode_by_step(records: &[EpisodeRecord], bin: usize) -> Result<Vec<ModeBin
         })
         .collect();
     for r in records {
-        for (i, s) in r.steps.iter().enumerate() {
+        for (i, s) in decision_steps(r).into_iter().enumerate() {
             let b = &mut bins[i / bin];
             b.decision_steps += 1;
             if let Some(m) = s.mode {
@@ -257,7 +276,11 @@ pub fn hard_trigger_share(
     for r in base {
         base_success.insert(&r.episode_id, success(r, "the hard-episode trigger share")?);
     }
-    let longest = variant.iter().map(|r| r.steps.len()).max().unwrap_or(0);
+    let longest = variant
+        .iter()
+        .map(|r| decision_steps(r).len())
+        .max()
+        .unwrap_or(0);
     // Per bin: (triggers, in hard).
     let mut bins = vec![(0usize, 0usize); longest.div_ceil(bin)];
     let (mut triggers, mut in_hard, mut hard_episodes) = (0, 0, 0);
@@ -272,9 +295,9 @@ pub fn hard_trigger_share(
                 })?;
         let hard = !ok;
         hard_episodes += hard as usize;
-        steps += r.steps.len();
-        hard_steps += if hard { r.steps.len() } else { 0 };
-        for (i, s) in r.steps.iter().enumerate() {
+        steps += decision_steps(r).len();
+        hard_steps += if hard { decision_steps(r).len() } else { 0 };
+        for (i, s) in decision_steps(r).into_iter().enumerate() {
             if s.mode.is_some() {
                 triggers += 1;
                 bins[i / bin].0 += 1;
@@ -313,7 +336,7 @@ pub fn random_matched_rate(records: &[EpisodeRecord]) -> f64 {
         .iter()
         .map(|r| r.total_reasoning_calls() as u64)
         .sum();
-    let steps: usize = records.iter().map(|r| r.steps.len()).sum();
+    let steps: usize = records.iter().map(|r| decision_steps(r).len()).sum();
     if steps == 0 {
         0.0
     } else {

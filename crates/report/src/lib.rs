@@ -18,7 +18,7 @@ pub mod results;
 pub mod study;
 
 pub use analytics::{
-    entropy_by_step, hard_trigger_share, mode_by_step, random_matched_rate,
+    decision_steps, entropy_by_step, hard_trigger_share, mode_by_step, random_matched_rate,
     reasoning_steps_histogram, EntropyCurves, HardBin, HardShare, ModeBin, StepStat,
 };
 pub use error::{ReportError, Result};

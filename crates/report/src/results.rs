@@ -115,7 +115,7 @@ impl VariantResult {
             ndtw: agg.ndtw.mean,
             reasoning_calls_per_episode: mean(&|r| r.total_reasoning_calls() as f64),
             reasoning_tokens_per_episode: mean(&|r| r.reasoning_tokens as f64),
-            decision_steps_per_episode: mean(&|r| r.steps.len() as f64),
+            decision_steps_per_episode: mean(&|r| crate::analytics::decision_steps(r).len() as f64),
             wall_ms_per_episode: mean(&|r| r.wall_ms),
             calls_by_mode,
         })
@@ -224,9 +224,13 @@ impl Comparison {
 
     /// One Markdown list line (without the leading "- ").
     pub fn render(&self) -> String {
+        // Differences carry a sign; absolute values (calls, shares) do not.
+        let signed = self.unit == "points" || self.unit == "m";
         let num = |v: f64| {
-            if v.is_finite() {
+            if v.is_finite() && signed {
                 format!("{v:+.1}")
+            } else if v.is_finite() {
+                format!("{v:.1}")
             } else {
                 "n/a".to_string()
             }

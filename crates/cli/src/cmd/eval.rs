@@ -12,11 +12,11 @@ use adanav::checkpoint::load_meta;
 use adanav::schedule::lambda_at;
 use adanav::{Calibration, ModeSetKind, PriorConfig, TriggerKind, UarBlock};
 use adanav_eval::ReasoningMode;
+use adanav_model::embedded::EmbeddedModel;
+use adanav_model::eval::StepThroughput;
 use adanav_model::eval::{
     run_eval, write_throughput, EvalOptions, LearnedPolicy, Reasoning, Throughput,
 };
-use adanav_model::embedded::EmbeddedModel;
-use adanav_model::eval::StepThroughput;
 use adanav_model::{OpenAiModel, ParserConfig};
 
 use super::openai_args::{sim_config, OpenAiArgs};
@@ -157,20 +157,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         })?;
         opts.sim = model.sim_config();
         opts.parse_fallback = ParserConfig::default().fallback.action();
-        let summary = run_eval(&mut model, &opts, |line| eprintln!("{line}")).with_context(|| {
-            format!(
-                "evaluating {} (rerun with --resume to continue)",
-                episodes.display()
-            )
-        })?;
+        let summary =
+            run_eval(&mut model, &opts, |line| eprintln!("{line}")).with_context(|| {
+                format!(
+                    "evaluating {} (rerun with --resume to continue)",
+                    episodes.display()
+                )
+            })?;
         if let Some(r) = &summary.report {
             print!("{}", r.table());
-            print_reasoning(&r.records);
-            if summary.skipped == 0 {
-                let t = StepThroughput::from_records(&r.records, summary.wall_s);
-                write_json(&args.out.join("throughput.json"), &t)?;
-                print!("{}", t.table());
-            }
+        }
+        // The per-step details (entropies, reasoning, timings) live in records.jsonl.
+        let records = adanav_model::eval::read_records(&args.out.join("records.jsonl"))?;
+        print_reasoning(&records);
+        if summary.skipped == 0 {
+            let t = StepThroughput::from_records(&records, summary.wall_s);
+            write_json(&args.out.join("throughput.json"), &t)?;
+            print!("{}", t.table());
         }
         println!(
             "episodes run {}, skipped (resumed) {}, parse failures in records {}",
@@ -204,9 +207,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 /// Reasoning calls and tokens per episode, by mode.
 fn print_reasoning(records: &[adanav_eval::EpisodeRecord]) {
     let n = records.len().max(1) as f64;
-    let calls: u64 = records.iter().map(|r| r.total_reasoning_calls() as u64).sum();
+    let calls: u64 = records
+        .iter()
+        .map(|r| r.total_reasoning_calls() as u64)
+        .sum();
     let tokens: u64 = records.iter().map(|r| r.reasoning_tokens).sum();
-    let steps: usize = records.iter().map(|r| r.steps.len()).sum();
+    let steps: usize = records
+        .iter()
+        .map(|r| r.steps.iter().filter(|s| s.action_text.is_some()).count())
+        .sum();
     let mut by_mode = std::collections::BTreeMap::new();
     for r in records {
         for (m, c) in &r.reasoning_calls {

@@ -2,6 +2,7 @@
 
 pub mod bench_sim;
 pub mod calibrate;
+pub mod demo;
 pub mod eval;
 pub mod generate;
 pub mod openai_args;

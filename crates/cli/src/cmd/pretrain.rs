@@ -8,7 +8,9 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 
-use adanav_model::embedded::pretrain::{pretrain, PretrainConfig, PretrainOptions, PretrainProgress};
+use adanav_model::embedded::pretrain::{
+    pretrain, PretrainConfig, PretrainOptions, PretrainProgress,
+};
 
 /// Arguments of `adanav pretrain`.
 #[derive(clap::Args, Debug)]
@@ -96,7 +98,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 bar.reset_eta();
             }
             bar.set_position(done as u64);
-            bar.set_message(format!("action CE {action_loss:.3}  reasoning CE {reason_loss:.3}"));
+            bar.set_message(format!(
+                "action CE {action_loss:.3}  reasoning CE {reason_loss:.3}"
+            ));
         }
     };
     let opts = PretrainOptions {

@@ -14,6 +14,7 @@ use anyhow::{bail, Context};
 use adanav::calibrate::CALIBRATION_FILE;
 use adanav::checkpoint::CHECKPOINT_FILE;
 use adanav::{train, Calibration, TrainConfig, TrainOptions};
+use adanav_model::embedded::EmbeddedModel;
 use adanav_model::{OpenAiModel, SimEnvSource};
 
 use super::eval::ModelArg;
@@ -30,6 +31,9 @@ pub struct Args {
     /// Training episodes file (generated scenes, R2R-CE schema).
     #[arg(long)]
     pub episodes: PathBuf,
+    /// Embedded-model checkpoint directory (with --model embedded).
+    #[arg(long, default_value = super::eval::DEFAULT_CHECKPOINT)]
+    pub checkpoint: PathBuf,
     /// calibration.json from `adanav calibrate` (sets the prior's tau0).
     #[arg(long)]
     pub calibration: PathBuf,
@@ -55,9 +59,6 @@ pub struct Args {
 
 /// Run the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    if let ModelArg::Embedded = args.model {
-        bail!("--model embedded is not built yet (issue 5); use --model openai with a server");
-    }
     let mut cfg: TrainConfig = match &args.config {
         Some(p) => {
             let text =
@@ -94,11 +95,37 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // Keep the calibration beside the trained block.
     cal.save(&args.out.join(CALIBRATION_FILE))?;
 
-    let ocfg = args.openai.resolve()?;
-    let source = SimEnvSource::from_file(&args.episodes, sim_config(&ocfg))
-        .with_context(|| format!("loading {}", args.episodes.display()))?;
-    let mut model = OpenAiModel::new(ocfg).context("setting up the OpenAI-compatible backend")?;
+    match args.model {
+        ModelArg::Embedded => {
+            let mut model =
+                EmbeddedModel::from_checkpoint(&args.checkpoint).with_context(|| {
+                    format!(
+                        "loading the embedded model {} (make one with adanav pretrain)",
+                        args.checkpoint.display()
+                    )
+                })?;
+            let source = SimEnvSource::from_file(&args.episodes, model.sim_config())
+                .with_context(|| format!("loading {}", args.episodes.display()))?;
+            train_loop(&mut model, &source, &cfg, &args)
+        }
+        ModelArg::Openai => {
+            let ocfg = args.openai.resolve()?;
+            let source = SimEnvSource::from_file(&args.episodes, sim_config(&ocfg))
+                .with_context(|| format!("loading {}", args.episodes.display()))?;
+            let mut model =
+                OpenAiModel::new(ocfg).context("setting up the OpenAI-compatible backend")?;
+            train_loop(&mut model, &source, &cfg, &args)
+        }
+    }
+}
 
+/// Runs the trainer one iteration per call, with a progress bar.
+fn train_loop<M: adanav::NavModel<Obs = adanav_model::RgbFrame>>(
+    model: &mut M,
+    source: &SimEnvSource,
+    cfg: &TrainConfig,
+    args: &Args,
+) -> anyhow::Result<()> {
     let bar = indicatif::ProgressBar::new(cfg.iterations as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
@@ -113,7 +140,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             resume,
             max_iterations_this_call: Some(1),
         };
-        let out = train(&mut model, &source, &cfg, opts).with_context(|| {
+        let out = train(model, source, cfg, opts).with_context(|| {
             format!(
                 "training on {} (rerun with --resume to continue)",
                 args.episodes.display()

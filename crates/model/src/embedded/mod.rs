@@ -23,6 +23,6 @@ pub mod vla;
 
 pub use checkpoint::{load_checkpoint, save_checkpoint, LoadedVla};
 pub use config::VlaConfig;
-pub use model::{EmbeddedModel, GenerationConfig};
+pub use model::{configure_inference_threads, EmbeddedModel, GenerationConfig};
 pub use tokenizer::VlaTokenizer;
 pub use vla::Vla;

@@ -21,9 +21,9 @@ impl CustomOp1 for SoftmaxLastDim {
             CpuStorage::F32(v) => v,
             _ => candle_core::bail!("adanav softmax: f32 only"),
         };
-        let (o1, o2) = layout
-            .contiguous_offsets()
-            .ok_or_else(|| candle_core::Error::Msg("adanav softmax: input must be contiguous".into()))?;
+        let (o1, o2) = layout.contiguous_offsets().ok_or_else(|| {
+            candle_core::Error::Msg("adanav softmax: input must be contiguous".into())
+        })?;
         let src = &src[o1..o2];
         let n = layout.shape().dims().last().copied().unwrap_or(1).max(1);
         let mut out = vec![0f32; src.len()];
@@ -42,7 +42,12 @@ impl CustomOp1 for SoftmaxLastDim {
         Ok((CpuStorage::F32(out), layout.shape().clone()))
     }
 
-    fn bwd(&self, _arg: &Tensor, res: &Tensor, grad_res: &Tensor) -> candle_core::Result<Option<Tensor>> {
+    fn bwd(
+        &self,
+        _arg: &Tensor,
+        res: &Tensor,
+        grad_res: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
         let dot = (grad_res * res)?.sum_keepdim(D::Minus1)?;
         Ok(Some((res * grad_res.broadcast_sub(&dot)?)?))
     }
@@ -65,7 +70,14 @@ mod tests {
         let w = Tensor::randn(0f32, 1.0, (3, 5, 7), &dev).unwrap();
         let a = softmax_last_dim(x.as_tensor()).unwrap();
         let b = candle_nn::ops::softmax(x.as_tensor(), D::Minus1).unwrap();
-        let diff = (&a - &b).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        let diff = (&a - &b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
         assert!(diff < 1e-6);
         let ga = (a * &w).unwrap().sum_all().unwrap().backward().unwrap();
         let gb = (b * &w).unwrap().sum_all().unwrap().backward().unwrap();

@@ -195,7 +195,6 @@ pub struct PretrainOutcome {
     pub wall_s: f64,
 }
 
-
 fn file_err(path: &Path, problem: impl std::fmt::Display) -> ModelError {
     ModelError::Checkpoint {
         path: path.to_path_buf(),
@@ -210,7 +209,11 @@ struct TokTrajectory {
     decisions: Vec<(usize, Vec<u32>, [Vec<u32>; 4])>,
 }
 
-fn tokenize_trajectory(tok: &VlaTokenizer, t: &Trajectory, max_instr: usize) -> Result<TokTrajectory> {
+fn tokenize_trajectory(
+    tok: &VlaTokenizer,
+    t: &Trajectory,
+    max_instr: usize,
+) -> Result<TokTrajectory> {
     let mut instruction = tok.encode(&t.instruction)?;
     instruction.truncate(max_instr);
     let mut decisions = Vec::with_capacity(t.decisions.len());
@@ -263,11 +266,7 @@ struct Batch {
     reason: (Vec<Sequence>, Vec<Vec<(usize, u32)>>),
 }
 
-fn with_targets(
-    net: &LoadedVla,
-    mut seq: Sequence,
-    out: &[u32],
-) -> (Sequence, Vec<(usize, u32)>) {
+fn with_targets(net: &LoadedVla, mut seq: Sequence, out: &[u32]) -> (Sequence, Vec<(usize, u32)>) {
     let eos = net.tokenizer.special().eos;
     let start = net.vla.seq_len(&seq);
     let mut ids = out.to_vec();
@@ -570,7 +569,9 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
         let members = &order[lo..(lo + cfg.trajectories_per_batch).min(order.len())];
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(1_000_003 * (b as u64 + 1)));
         let tp = Instant::now();
-        let batch = build_batch(&net, cfg, &source, &trajs, &toks, members, &camera, &mut rng)?;
+        let batch = build_batch(
+            &net, cfg, &source, &trajs, &toks, members, &camera, &mut rng,
+        )?;
         let t_build = tp.elapsed().as_secs_f64();
         if batch.act.0.is_empty() {
             state.batches_done += 1;
@@ -588,7 +589,9 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
         if batch.reason.0.is_empty() {
             total_loss = la;
         } else {
-            let lr_ = net.vla.loss(&batch.reason.0, &batch.reason.1, Some(&ft), pad)?;
+            let lr_ = net
+                .vla
+                .loss(&batch.reason.0, &batch.reason.1, Some(&ft), pad)?;
             lr_v = lr_.to_scalar::<f32>()? as f64;
             total_loss = (la + (lr_ * cfg.reason_loss_weight)?)?;
         }
@@ -663,9 +666,7 @@ fn truncate_log(path: &Path, batches_done: usize) -> Result<()> {
     };
     let kept: Vec<&str> = text
         .lines()
-        .filter(|l| {
-            serde_json::from_str::<PretrainLog>(l).is_ok_and(|x| x.batch <= batches_done)
-        })
+        .filter(|l| serde_json::from_str::<PretrainLog>(l).is_ok_and(|x| x.batch <= batches_done))
         .collect();
     let mut body = kept.join("\n");
     if !body.is_empty() {

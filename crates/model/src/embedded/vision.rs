@@ -70,7 +70,10 @@ impl FrameEncoder {
     /// row-major order. Every frame must have the configured size (the error says which
     /// one does not).
     pub fn pixels(&self, frames: &[&RgbFrame], device: &Device) -> Result<Tensor> {
-        let (w, h) = (self.cfg.image_width as usize, self.cfg.image_height as usize);
+        let (w, h) = (
+            self.cfg.image_width as usize,
+            self.cfg.image_height as usize,
+        );
         let p = self.cfg.patch;
         let (gw, gh) = (w / p, h / p);
         let dim = 3 * p * p;
@@ -98,17 +101,27 @@ impl FrameEncoder {
                 }
             }
         }
-        Ok(Tensor::from_vec(data, (frames.len() * gh * gw, dim), device)?)
+        Ok(Tensor::from_vec(
+            data,
+            (frames.len() * gh * gw, dim),
+            device,
+        )?)
     }
 
     /// Encodes patches (from [`FrameEncoder::pixels`]) into current and history tokens.
     pub fn forward(&self, patches: &Tensor) -> Result<FrameTokens> {
-        let (w, h) = (self.cfg.image_width as usize, self.cfg.image_height as usize);
+        let (w, h) = (
+            self.cfg.image_width as usize,
+            self.cfg.image_height as usize,
+        );
         let p = self.cfg.patch;
         let (gw, gh) = (w / p, h / p);
         let cells = patches.dim(0)?;
         let n = cells / (gw * gh);
-        let fmap = self.patch2.forward(&self.patch1.forward(patches)?.relu()?)?.relu()?;
+        let fmap = self
+            .patch2
+            .forward(&self.patch1.forward(patches)?.relu()?)?
+            .relu()?;
         let c = fmap.dim(1)?;
         let fmap = fmap.reshape((n, gh, gw, c))?;
         let tokens = |grid: usize, proj: &Linear, pos: &Tensor| -> Result<Tensor> {

@@ -1,0 +1,403 @@
+//! `adanav demo`: the main AdaNav study at a reduced but honest size with the committed
+//! embedded model (dataset, tau0 calibration, Heuristic-to-RL training of the UAR block,
+//! the seven variants of the paper's Table 5 on val_unseen, and the report with plots and
+//! an episode GIF). Every stage resumes from what it left: Ctrl-C, then `--resume`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+
+use adanav::TriggerKind;
+use adanav_eval::EpisodeRecord;
+use adanav_model::eval::Reasoning;
+use adanav_report::{
+    entropy_by_step, episode_gif, hard_trigger_share, mode_by_step, plot_entropy_by_step,
+    plot_hard_share, plot_mode_by_step, plot_reasoning_histogram, random_matched_rate,
+    reasoning_steps_histogram, write_results_json, write_results_md, Comparison, GifEpisode,
+    GifOptions, Metric, PlotRef, StudyReport, Table, VariantResult,
+};
+
+use crate::study::{read_config, split_file, Study};
+
+/// Arguments of `adanav demo`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Study config (TOML; omitted keys take their defaults; see configs/demo.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Study / report directory.
+    #[arg(long, default_value = "runs/demo")]
+    pub out: PathBuf,
+    /// Continue the study in --out.
+    #[arg(long)]
+    pub resume: bool,
+    /// val_unseen episodes evaluated (overrides the config).
+    #[arg(long = "eval-episodes")]
+    pub eval_episodes: Option<usize>,
+}
+
+/// Step bin of the by-step analytics, decision steps.
+pub const STEP_BIN: usize = 5;
+
+/// One evaluated variant.
+pub struct Evaluated {
+    /// Row of the table.
+    pub row: VariantResult,
+    /// Its scored records.
+    pub records: Vec<EpisodeRecord>,
+}
+
+/// Run the subcommand.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut cfg = read_config(args.config.as_deref())?;
+    if let Some(n) = args.eval_episodes {
+        cfg.eval_episodes = n;
+    }
+    let mut study = Study::open(&args.out, cfg, args.resume)?;
+    let main = run_main(&mut study)?;
+    write_main_report(&mut study, &main)?;
+    println!(
+        "report: {} ({:.0} s in this call)",
+        study.dir.join("results.md").display(),
+        study.elapsed()
+    );
+    Ok(())
+}
+
+/// The main study's variants, in report order.
+pub struct MainRun {
+    /// base, always, interval, random, w/o RL, w/o HP, AdaNav.
+    pub variants: Vec<Evaluated>,
+    /// Calibrated tau0.
+    pub tau0: f64,
+    /// The main training run directory.
+    pub train_dir: PathBuf,
+}
+
+fn evaluated(
+    study: &mut Study,
+    name: &str,
+    description: &str,
+    reasoning: Reasoning,
+    policy: Option<adanav_model::eval::LearnedPolicy>,
+) -> anyhow::Result<Evaluated> {
+    let episodes = split_file(&study.cfg.data, "r2r", "val_unseen");
+    let n = study.cfg.eval_episodes;
+    let modes = study.cfg.train.modes.clone();
+    let records = study.variant(name, &episodes, n, reasoning, policy, modes)?;
+    let row = VariantResult::from_records(name, description, &records)
+        .with_context(|| format!("summarising `{name}`"))?;
+    Ok(Evaluated { row, records })
+}
+
+/// Stages 1-4 of the main study.
+pub fn run_main(study: &mut Study) -> anyhow::Result<MainRun> {
+    study.ensure_dataset()?;
+    let cal = study.calibrate(study.cfg.calibration_percentile)?;
+    let tcfg = study.train_config(&cal);
+    let train_dir = study.train_arm("main", &tcfg)?;
+    let interval = study.cfg.interval;
+    let mut v = vec![
+        evaluated(study, "base", "no reasoning", Reasoning::None, None)?,
+        evaluated(
+            study,
+            "always",
+            "reasoning at every decision step (mode uniform)",
+            Reasoning::Always,
+            None,
+        )?,
+        evaluated(
+            study,
+            &format!("interval-{interval}"),
+            &format!("reasoning every {interval} decision steps"),
+            Reasoning::Every(interval),
+            None,
+        )?,
+    ];
+    let prior = study.policy(&train_dir, TriggerKind::PriorOnly)?;
+    v.push(evaluated(
+        study,
+        "w/o RL",
+        "entropy prior only (lambda = 1)",
+        Reasoning::None,
+        Some(prior),
+    )?);
+    let learned = study.policy(&train_dir, TriggerKind::LearnedOnly)?;
+    v.push(evaluated(
+        study,
+        "w/o HP",
+        "learned UAR block only (lambda = 0)",
+        Reasoning::None,
+        Some(learned),
+    )?);
+    let ada = study.policy(&train_dir, TriggerKind::AdaNav)?;
+    let ada_eval = evaluated(
+        study,
+        "AdaNav",
+        "prior fused with the UAR block at the final lambda",
+        Reasoning::None,
+        Some(ada),
+    )?;
+    let rate = random_matched_rate(&ada_eval.records);
+    let random = evaluated(
+        study,
+        "random",
+        &format!("reasoning with probability {rate:.4} per decision (AdaNav's rate)"),
+        Reasoning::Random(rate),
+        None,
+    )?;
+    // Report order: base, always, interval, random, w/o RL, w/o HP, AdaNav.
+    v.insert(3, random);
+    v.push(ada_eval);
+    Ok(MainRun {
+        variants: v,
+        tau0: cal.tau0,
+        train_dir,
+    })
+}
+
+fn row<'a>(main: &'a MainRun, name: &str) -> anyhow::Result<&'a Evaluated> {
+    main.variants
+        .iter()
+        .find(|e| e.row.name == name)
+        .with_context(|| format!("variant `{name}` missing"))
+}
+
+fn absolute(
+    what: &str,
+    value: f64,
+    unit: &str,
+    paper: Option<f64>,
+    target: (&str, bool),
+) -> Comparison {
+    Comparison {
+        what: what.to_string(),
+        value,
+        unit: unit.to_string(),
+        paper,
+        target: Some(target.0.to_string()),
+        met: Some(target.1),
+    }
+}
+
+/// Stage 5: results.md / results.json, plots and the GIF.
+pub fn write_main_report(study: &mut Study, main: &MainRun) -> anyhow::Result<()> {
+    let dir = study.dir.clone();
+    let base = row(main, "base")?;
+    let ada = row(main, "AdaNav")?;
+    let interval = row(main, &format!("interval-{}", study.cfg.interval))?;
+    let hard = hard_trigger_share(&ada.records, &base.records, STEP_BIN)?;
+    let calls = ada.row.reasoning_calls_per_episode;
+    let mut comparisons = vec![
+        Comparison::delta(
+            "AdaNav SR vs base",
+            Metric::Sr,
+            &ada.row,
+            &base.row,
+            Some(10.7),
+            Some(10.0),
+        ),
+        Comparison::delta(
+            "AdaNav SR vs fixed interval",
+            Metric::Sr,
+            &ada.row,
+            &interval.row,
+            Some(7.6),
+            Some(5.0),
+        ),
+        absolute(
+            "AdaNav reasoning calls per episode",
+            calls,
+            "calls",
+            Some(2.5),
+            ("<= 3", calls <= 3.0),
+        ),
+    ];
+    if let Some(share) = hard.overall {
+        comparisons.push(absolute(
+            "share of AdaNav's triggers in base-failed episodes",
+            share * 100.0,
+            "%",
+            Some(73.0),
+            (">= 70", share >= 0.70),
+        ));
+    }
+    let always = row(main, "always")?;
+    comparisons.push(Comparison::delta(
+        "always-reason SR vs base (does reasoning carry information?)",
+        Metric::Sr,
+        &always.row,
+        &base.row,
+        None,
+        Some(10.0),
+    ));
+    let n = base.records.len();
+    let table = Table {
+        id: "main".into(),
+        title: "Main results on val_unseen (Table 5 layout)".into(),
+        caption: format!(
+            "{n} val_unseen episodes per variant (R2R-style), embedded base model `{}`; tau0 = {:.4} nats \
+             (percentile {} of per-episode maximal entropy over {} val_seen episodes without reasoning); \
+             UAR trained {} iterations x {} episodes x G = {} rollouts on the first {} train episodes.",
+            study.cfg.checkpoint.display(),
+            main.tau0,
+            study.cfg.calibration_percentile,
+            study.cfg.calibration_episodes,
+            study.cfg.train.iterations,
+            study.cfg.train.episodes_per_iteration,
+            study.cfg.train.group_size,
+            study.cfg.train_episodes,
+        ),
+        rows: main.variants.iter().map(|e| e.row.clone()).collect(),
+        comparisons,
+    };
+    // Plots: Fig. 3 from the base model, Fig. 4 and Table 4 from AdaNav.
+    let plots_dir = dir.join(adanav_report::PLOTS_DIR);
+    std::fs::create_dir_all(&plots_dir)?;
+    let mut plots = Vec::new();
+    let curves = entropy_by_step(&base.records)?;
+    let f = format!("{}/entropy_by_step.png", adanav_report::PLOTS_DIR);
+    plot_entropy_by_step(&dir.join(&f), &curves)?;
+    plots.push(PlotRef {
+        file: f,
+        title: "Base model: action entropy per step, successful vs failed (Fig. 3)".into(),
+        caption: format!(
+            "Mean action entropy over {} successful and {} failed base episodes (mean {} vs {} nats).",
+            curves.n_success,
+            curves.n_failure,
+            fmt_opt(curves.mean_success),
+            fmt_opt(curves.mean_failure)
+        ),
+    });
+    let hist = reasoning_steps_histogram(&ada.records);
+    let f = format!("{}/reasoning_histogram.png", adanav_report::PLOTS_DIR);
+    plot_reasoning_histogram(&dir.join(&f), &hist)?;
+    plots.push(PlotRef {
+        file: f,
+        title: "AdaNav: reasoning calls per trajectory (Fig. 4a)".into(),
+        caption: format!("Over {} val_unseen episodes.", ada.records.len()),
+    });
+    let bins = mode_by_step(&ada.records, STEP_BIN)?;
+    let f = format!("{}/mode_by_step.png", adanav_report::PLOTS_DIR);
+    plot_mode_by_step(&dir.join(&f), &bins)?;
+    plots.push(PlotRef {
+        file: f,
+        title: "AdaNav: reasoning invocations per step by mode (Fig. 4b)".into(),
+        caption: format!("Bins of {STEP_BIN} steps."),
+    });
+    let f = format!("{}/hard_share.png", adanav_report::PLOTS_DIR);
+    plot_hard_share(&dir.join(&f), &hard)?;
+    plots.push(PlotRef {
+        file: f,
+        title: "AdaNav: share of triggers in base-failed episodes by step (Table 4)".into(),
+        caption: format!(
+            "{} of {} triggers in the {} of {} episodes the base model fails (chance: {}).",
+            hard.in_hard,
+            hard.triggers,
+            hard.hard_episodes,
+            hard.episodes,
+            fmt_pct(hard.chance)
+        ),
+    });
+    if let Some(p) = write_gif(
+        &dir,
+        &ada.records,
+        study.cfg.gif_max_frames,
+        &study.cfg.data,
+    )? {
+        plots.push(p);
+    }
+    let mut report = adanav_report::read_results_json(&dir).unwrap_or(StudyReport {
+        title: "AdaNav study (embedded model, procedural houses)".into(),
+        seed: study.cfg.seed,
+        config: serde_json::Value::Null,
+        dataset: study.cfg.data.display().to_string(),
+        split: "val_unseen".into(),
+        tables: Vec::new(),
+        plots: Vec::new(),
+    });
+    report.config = serde_json::json!({
+        "study": study.cfg,
+        "tau0": main.tau0,
+        "model": study.model.net().config,
+        "train_run": main.train_dir,
+        "stage_wall_s": study.timings,
+    });
+    report.upsert_table(table);
+    for p in plots {
+        report.upsert_plot(p);
+    }
+    write_results_json(&dir, &report)?;
+    write_results_md(&dir, &report)?;
+    Ok(())
+}
+
+fn fmt_opt(v: Option<f64>) -> String {
+    v.map_or("n/a".into(), |v| format!("{v:.3}"))
+}
+
+fn fmt_pct(v: Option<f64>) -> String {
+    v.map_or("n/a".into(), |v| format!("{:.1}%", v * 100.0))
+}
+
+/// The GIF of one AdaNav episode: the first that reasoned and succeeded, else the first
+/// that reasoned, else the first.
+fn write_gif(
+    dir: &Path,
+    records: &[EpisodeRecord],
+    max_frames: usize,
+    data: &Path,
+) -> anyhow::Result<Option<PlotRef>> {
+    let reasoned = |r: &&EpisodeRecord| r.total_reasoning_calls() > 0;
+    let ok = |r: &&EpisodeRecord| r.metrics.is_some_and(|m| m.success > 0.5);
+    let pick = records
+        .iter()
+        .find(|r| reasoned(r) && ok(r))
+        .or_else(|| records.iter().find(reasoned))
+        .or_else(|| records.first());
+    let Some(rec) = pick else {
+        return Ok(None);
+    };
+    let episodes = split_file(data, "r2r", "val_unseen");
+    let file = adanav_sim::read_episodes(&episodes)
+        .with_context(|| format!("reading {}", episodes.display()))?;
+    let Some(ep) = file
+        .episodes
+        .iter()
+        .find(|e| e.episode_id.0 == rec.episode_id)
+    else {
+        return Ok(None);
+    };
+    let house = adanav_sim::scene::house_for_episode_scene(
+        &ep.scene_id,
+        &ep.episode_id.0,
+        &adanav_sim::housegen::HouseConfig::default(),
+    )?;
+    let gif = GifEpisode {
+        reference_path: &ep.reference_path,
+        goal: ep
+            .goals
+            .first()
+            .map(|g| (g.position, g.radius.unwrap_or(3.0))),
+        instruction: Some(&ep.instruction.instruction_text),
+    };
+    let opts = GifOptions {
+        max_frames,
+        ..GifOptions::default()
+    };
+    let name = "episode.gif";
+    episode_gif(&dir.join(name), &house, &gif, rec, &opts)?;
+    Ok(Some(PlotRef {
+        file: name.into(),
+        title: format!("AdaNav on val_unseen episode {}", rec.episode_id),
+        caption: format!(
+            "Egocentric frames beside the top-down map; reasoning text shown when it fires ({} calls, {}).",
+            rec.total_reasoning_calls(),
+            if rec.metrics.is_some_and(|m| m.success > 0.5) {
+                "success"
+            } else {
+                "failure"
+            }
+        ),
+    }))
+}

@@ -1,0 +1,408 @@
+//! The AdaNav study behind `adanav demo` and `adanav ablate`, stage by stage, each stage
+//! resumable from what it left on disk:
+//!
+//! 1. dataset: the default dataset in `data` (generated when missing);
+//! 2. calibration: the base model without reasoning on validation (val_seen) episodes, then
+//!    tau0 = the configured percentile of per-episode maximal action entropy (AdaNav Sec. 3.3);
+//! 3. training: Heuristic-to-RL of the UAR block on train episodes, G rollouts each
+//!    (`adanav::train`, Algorithm 1);
+//! 4. evaluation of the variants on val_unseen (one directory per variant with
+//!    `records.jsonl` + `metrics.json`; a variant with all its records is not rerun);
+//! 5. report: `results.md` / `results.json`, plots and the episode GIF (adanav-report).
+//!
+//! Layout of the study directory: `study.json` (the resolved config; a resumed study must
+//! use the same), `calibration/`, `train/<arm>/`, `eval/<variant>/`, the report files.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+use serde::{Deserialize, Serialize};
+
+use adanav::calibrate::CALIBRATION_FILE;
+use adanav::checkpoint::load_meta;
+use adanav::schedule::lambda_at;
+use adanav::{
+    calibrate_tau0, train, Calibration, ModeSetKind, TrainConfig, TrainOptions, TriggerKind,
+    UarBlock,
+};
+use adanav_eval::EpisodeRecord;
+use adanav_model::embedded::EmbeddedModel;
+use adanav_model::eval::{read_records, run_eval, EvalOptions, LearnedPolicy, Reasoning};
+use adanav_model::{ParserConfig, SimEnvSource};
+
+/// Settings of a study (`configs/demo.toml`, `configs/study.toml`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StudyConfig {
+    /// Root seed of training and evaluation (default 0).
+    pub seed: u64,
+    /// Dataset directory (`adanav generate --out`; generated with the defaults when
+    /// missing; default `data`).
+    pub data: PathBuf,
+    /// Embedded-model checkpoint (default `models/vla-base`).
+    pub checkpoint: PathBuf,
+    /// val_seen episodes run without reasoning to calibrate tau0 (default 100).
+    pub calibration_episodes: usize,
+    /// Percentile of per-episode maximal entropy that sets tau0 (default 85).
+    pub calibration_percentile: f64,
+    /// First N train episodes the UAR block trains on (default 64).
+    pub train_episodes: usize,
+    /// First N val_unseen episodes evaluated (default 150).
+    pub eval_episodes: usize,
+    /// Interval of the fixed-interval baseline, decision steps (default 5).
+    pub interval: u32,
+    /// Episodes in flight during evaluation (default 16).
+    pub batch: usize,
+    /// Heuristic-to-RL settings (the prior's tau0 is replaced by the calibrated value).
+    pub train: TrainConfig,
+    /// Most GIF frames (default 120).
+    pub gif_max_frames: usize,
+    /// What `adanav ablate` sweeps.
+    pub ablate: AblateConfig,
+}
+
+/// The sweeps of `adanav ablate`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AblateConfig {
+    /// tau0 percentiles (Table 5b; default [80, 85, 90]).
+    pub percentiles: Vec<f64>,
+    /// Mode spacings delta, nats (Table 5b; default [0.1, 0.2, 0.3]).
+    pub deltas: Vec<f64>,
+    /// Bump widths sigma, nats (Table 5c; default [0.05 .. 0.30]).
+    pub sigmas: Vec<f64>,
+    /// Single-mode and generic-prompt variants (Table 8; default true).
+    pub modes: bool,
+    /// RxR-style val_unseen episodes of the zero-shot cross-dataset run (Table 2; default
+    /// the same as `eval_episodes` when 0).
+    pub cross_dataset_episodes: usize,
+}
+
+impl Default for AblateConfig {
+    fn default() -> Self {
+        AblateConfig {
+            percentiles: vec![80.0, 85.0, 90.0],
+            deltas: vec![0.1, 0.2, 0.3],
+            sigmas: vec![0.05, 0.10, 0.15, 0.20, 0.25, 0.30],
+            modes: true,
+            cross_dataset_episodes: 0,
+        }
+    }
+}
+
+impl Default for StudyConfig {
+    fn default() -> Self {
+        StudyConfig {
+            seed: 0,
+            data: PathBuf::from("data"),
+            checkpoint: PathBuf::from(crate::cmd::eval::DEFAULT_CHECKPOINT),
+            calibration_episodes: 100,
+            calibration_percentile: 85.0,
+            train_episodes: 64,
+            eval_episodes: 150,
+            interval: 5,
+            batch: 16,
+            train: TrainConfig {
+                iterations: 16,
+                episodes_per_iteration: 4,
+                group_size: 4,
+                checkpoint_every: 1,
+                ..TrainConfig::default()
+            },
+            gif_max_frames: 120,
+            ablate: AblateConfig::default(),
+        }
+    }
+}
+
+/// Reads a study config (defaults when `None`).
+pub fn read_config(path: Option<&Path>) -> anyhow::Result<StudyConfig> {
+    Ok(match path {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))?
+        }
+        None => StudyConfig::default(),
+    })
+}
+
+/// A running study: its directory, config, model and progress display.
+pub struct Study {
+    /// Study directory.
+    pub dir: PathBuf,
+    /// Resolved config.
+    pub cfg: StudyConfig,
+    /// The base model (shared by every stage; `begin` resets it per batch).
+    pub model: EmbeddedModel,
+    /// Wall time per stage, seconds (reported).
+    pub timings: Vec<(String, f64)>,
+    started: Instant,
+}
+
+/// The file of `split` in the dataset (`r2r` or `rxr` style).
+pub fn split_file(data: &Path, style: &str, split: &str) -> PathBuf {
+    let stem = if style == "rxr" {
+        format!("{split}_guide")
+    } else {
+        split.to_string()
+    };
+    data.join(style).join(split).join(format!("{stem}.json.gz"))
+}
+
+/// A variant's directory name: its name with `/` dropped and spaces as `_` ("w/o RL" ->
+/// "wo_RL").
+pub fn dir_name(name: &str) -> String {
+    name.chars()
+        .filter(|c| *c != '/')
+        .map(|c| if c.is_whitespace() { '_' } else { c })
+        .collect()
+}
+
+fn bar(len: u64, prefix: &str) -> indicatif::ProgressBar {
+    let b = indicatif::ProgressBar::new(len);
+    b.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{prefix:>24} {bar:30} {pos}/{len} {msg} [{elapsed_precise} < {eta_precise}]",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    b.set_prefix(prefix.to_string());
+    b
+}
+
+impl Study {
+    /// Opens (or, with `resume`, reopens) the study in `dir` and loads the model.
+    pub fn open(dir: &Path, cfg: StudyConfig, resume: bool) -> anyhow::Result<Study> {
+        let cfg_path = dir.join("study.json");
+        if cfg_path.exists() {
+            if !resume {
+                bail!(
+                    "{} holds a study already: pass --resume to continue it, or choose another --out",
+                    dir.display()
+                );
+            }
+            let text = std::fs::read_to_string(&cfg_path)
+                .with_context(|| format!("reading {}", cfg_path.display()))?;
+            let old: StudyConfig = serde_json::from_str(&text)
+                .with_context(|| format!("parsing {}", cfg_path.display()))?;
+            if old != cfg {
+                bail!(
+                    "{} was started with another config: resume with the same config (or flags), or choose another --out",
+                    cfg_path.display()
+                );
+            }
+        }
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        adanav_sim::write_atomic(&cfg_path, serde_json::to_string_pretty(&cfg)?.as_bytes())?;
+        let model = EmbeddedModel::from_checkpoint(&cfg.checkpoint).with_context(|| {
+            format!(
+                "loading the embedded model {} (the committed checkpoint, or one from adanav pretrain)",
+                cfg.checkpoint.display()
+            )
+        })?;
+        Ok(Study {
+            dir: dir.to_path_buf(),
+            cfg,
+            model,
+            timings: Vec::new(),
+            started: Instant::now(),
+        })
+    }
+
+    /// Seconds since the study was opened in this process.
+    pub fn elapsed(&self) -> f64 {
+        self.started.elapsed().as_secs_f64()
+    }
+
+    /// Stage 1: the dataset exists (generated with the defaults when missing).
+    pub fn ensure_dataset(&mut self) -> anyhow::Result<()> {
+        let probe = split_file(&self.cfg.data, "r2r", "val_unseen");
+        if probe.is_file() {
+            return Ok(());
+        }
+        let t = Instant::now();
+        let dcfg = adanav_sim::dataset::DatasetConfig {
+            seed: self.cfg.seed,
+            ..Default::default()
+        };
+        let b = bar(0, "dataset");
+        adanav_sim::dataset::generate_dataset(&dcfg, &self.cfg.data, &|p| {
+            b.set_message(format!("{p:?}"));
+            b.tick();
+        })
+        .with_context(|| format!("generating the dataset into {}", self.cfg.data.display()))?;
+        b.finish_and_clear();
+        self.timings
+            .push(("dataset".into(), t.elapsed().as_secs_f64()));
+        Ok(())
+    }
+
+    /// Runs (or reuses) one evaluation variant into `eval/<name>`; returns its scored
+    /// records (step details from records.jsonl, metrics from the scorer).
+    #[allow(clippy::too_many_arguments)]
+    pub fn variant(
+        &mut self,
+        name: &str,
+        episodes: &Path,
+        limit: usize,
+        reasoning: Reasoning,
+        policy: Option<LearnedPolicy>,
+        modes: ModeSetKind,
+    ) -> anyhow::Result<Vec<EpisodeRecord>> {
+        let out = self.dir.join("eval").join(dir_name(name));
+        let records_path = out.join("records.jsonl");
+        let have = if records_path.exists() {
+            read_records(&records_path)?.len()
+        } else {
+            0
+        };
+        let t = Instant::now();
+        let b = bar(limit as u64, name);
+        b.set_position(have as u64);
+        let opts = EvalOptions {
+            episodes: episodes.to_path_buf(),
+            gt: None,
+            out: out.clone(),
+            reasoning,
+            modes,
+            limit: Some(limit),
+            batch: self.cfg.batch,
+            resume: true,
+            seed: self.cfg.seed,
+            parse_fallback: ParserConfig::default().fallback.action(),
+            sim: self.model.sim_config(),
+            policy,
+        };
+        let summary = run_eval(&mut self.model, &opts, |line| {
+            if let Some(done) = line.split('/').next().and_then(|n| n.parse::<u64>().ok()) {
+                b.set_position(done);
+            }
+        })
+        .with_context(|| format!("evaluating `{name}` (rerun with --resume to continue)"))?;
+        b.finish_and_clear();
+        if summary.ran > 0 {
+            self.timings
+                .push((format!("eval {name}"), t.elapsed().as_secs_f64()));
+        }
+        let report = summary
+            .report
+            .with_context(|| format!("{} has no gt file beside it", episodes.display()))?;
+        let metrics: HashMap<String, adanav_eval::EpisodeMetrics> = report
+            .records
+            .iter()
+            .filter_map(|r| r.metrics.map(|m| (r.episode_id.clone(), m)))
+            .collect();
+        let mut records = read_records(&records_path)?;
+        let order: HashMap<String, usize> = report
+            .records
+            .iter()
+            .enumerate()
+            .map(|(i, r)| (r.episode_id.clone(), i))
+            .collect();
+        records.retain(|r| order.contains_key(&r.episode_id));
+        records.sort_by_key(|r| order[&r.episode_id]);
+        for r in &mut records {
+            r.metrics = metrics.get(&r.episode_id).copied();
+        }
+        Ok(records)
+    }
+
+    /// Stage 2: tau0 from the base model on val_seen episodes without reasoning.
+    pub fn calibrate(&mut self, percentile: f64) -> anyhow::Result<Calibration> {
+        let episodes = split_file(&self.cfg.data, "r2r", "val_seen");
+        let n = self.cfg.calibration_episodes;
+        let records = self.variant(
+            "calibration_base",
+            &episodes,
+            n,
+            Reasoning::None,
+            None,
+            ModeSetKind::All,
+        )?;
+        let cal = calibrate_tau0(&records, percentile)
+            .context("calibrating tau0 on the base model's val_seen records")?;
+        let dir = self.dir.join("calibration");
+        std::fs::create_dir_all(&dir)?;
+        cal.save(&dir.join(format!("p{percentile}_{CALIBRATION_FILE}")))?;
+        Ok(cal)
+    }
+
+    /// Stage 3: trains the UAR block of arm `arm` (e.g. "main", "sigma_0.1") with `cfg`
+    /// into `train/<arm>`, resuming a partial run; returns the run directory.
+    pub fn train_arm(&mut self, arm: &str, cfg: &TrainConfig) -> anyhow::Result<PathBuf> {
+        let run = self.dir.join("train").join(arm);
+        let done = load_meta(&run)
+            .ok()
+            .flatten()
+            .map(|m| m.iterations_done)
+            .unwrap_or(0);
+        if done >= cfg.iterations {
+            return Ok(run);
+        }
+        std::fs::create_dir_all(&run)?;
+        cfg.validate().context("checking the training config")?;
+        let episodes = split_file(&self.cfg.data, "r2r", "train");
+        let file = adanav_sim::read_episodes(&episodes)
+            .with_context(|| format!("reading {}", episodes.display()))?;
+        let mut eps = file.episodes;
+        eps.truncate(self.cfg.train_episodes);
+        let source = SimEnvSource::new(eps, self.model.sim_config())?;
+        let t = Instant::now();
+        let b = bar(cfg.iterations as u64, &format!("train {arm}"));
+        b.set_position(done as u64);
+        let mut resume = done > 0;
+        loop {
+            let opts = TrainOptions {
+                run_dir: Some(&run),
+                resume,
+                max_iterations_this_call: Some(1),
+            };
+            let out = train(&mut self.model, &source, cfg, opts)
+                .with_context(|| format!("training arm `{arm}` (rerun with --resume)"))?;
+            resume = true;
+            b.set_position(out.iterations_done as u64);
+            if let Some(l) = out.logs.last() {
+                b.set_message(format!(
+                    "lambda {:.2} return {:.2} SR {:.2}",
+                    l.lambda, l.mean_return, l.success_rate
+                ));
+            }
+            if out.iterations_done >= cfg.iterations {
+                break;
+            }
+        }
+        b.finish_and_clear();
+        self.timings
+            .push((format!("train {arm}"), t.elapsed().as_secs_f64()));
+        Ok(run)
+    }
+
+    /// The trained policy of a run directory as an evaluation trigger of `kind`.
+    pub fn policy(&self, run: &Path, kind: TriggerKind) -> anyhow::Result<LearnedPolicy> {
+        let meta = load_meta(run)
+            .with_context(|| format!("reading {}", run.display()))?
+            .with_context(|| format!("{} holds no checkpoint", run.display()))?;
+        let uar = UarBlock::load(&run.join(&meta.uar_file), meta.dims)?;
+        Ok(LearnedPolicy {
+            kind,
+            uar: Some(uar),
+            prior: meta.config.prior,
+            lambda: lambda_at(
+                &meta.config.schedule,
+                meta.iterations_done,
+                meta.config.iterations,
+            ),
+        })
+    }
+
+    /// The training config of the main arm with a calibrated tau0.
+    pub fn train_config(&self, cal: &Calibration) -> TrainConfig {
+        let mut cfg = self.cfg.train.clone();
+        cfg.seed = self.cfg.seed;
+        cfg.prior.tau0 = cal.tau0;
+        cfg
+    }
+}
