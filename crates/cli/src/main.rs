@@ -36,13 +36,19 @@ enum Command {
     Pretrain(cmd::pretrain::Args),
     /// Run the AdaNav study (calibrate, train, seven variants) and write the report (resumable).
     Demo(cmd::demo::Args),
+    /// Run the paper's ablations on top of the main study and add them to its report.
+    Ablate(cmd::ablate::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     if matches!(
         cli.command,
-        Command::Eval(_) | Command::Train(_) | Command::Calibrate(_) | Command::Demo(_)
+        Command::Eval(_)
+            | Command::Train(_)
+            | Command::Calibrate(_)
+            | Command::Demo(_)
+            | Command::Ablate(_)
     ) {
         adanav_model::embedded::configure_inference_threads();
     }
@@ -56,6 +62,7 @@ fn main() -> ExitCode {
         Command::Train(a) => cmd::train::run(a),
         Command::Pretrain(a) => cmd::pretrain::run(a),
         Command::Demo(a) => cmd::demo::run(a),
+        Command::Ablate(a) => cmd::ablate::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -59,6 +59,8 @@ pub struct StudyConfig {
     pub train: TrainConfig,
     /// Most GIF frames (default 120).
     pub gif_max_frames: usize,
+    /// Env step cap per episode (default 500, VLN-CE's).
+    pub max_steps: usize,
     /// What `adanav ablate` sweeps.
     pub ablate: AblateConfig,
 }
@@ -112,6 +114,7 @@ impl Default for StudyConfig {
                 ..TrainConfig::default()
             },
             gif_max_frames: 120,
+            max_steps: 500,
             ablate: AblateConfig::default(),
         }
     }
@@ -212,6 +215,13 @@ impl Study {
         })
     }
 
+    /// The simulator settings of every stage: the model's camera, the study's step cap.
+    pub fn sim_config(&self) -> adanav_model::SimEnvConfig {
+        let mut sim = self.model.sim_config();
+        sim.agent.max_steps = self.cfg.max_steps;
+        sim
+    }
+
     /// Seconds since the study was opened in this process.
     pub fn elapsed(&self) -> f64 {
         self.started.elapsed().as_secs_f64()
@@ -273,7 +283,7 @@ impl Study {
             resume: true,
             seed: self.cfg.seed,
             parse_fallback: ParserConfig::default().fallback.action(),
-            sim: self.model.sim_config(),
+            sim: self.sim_config(),
             policy,
         };
         let summary = run_eval(&mut self.model, &opts, |line| {
@@ -349,7 +359,7 @@ impl Study {
             .with_context(|| format!("reading {}", episodes.display()))?;
         let mut eps = file.episodes;
         eps.truncate(self.cfg.train_episodes);
-        let source = SimEnvSource::new(eps, self.model.sim_config())?;
+        let source = SimEnvSource::new(eps, self.sim_config())?;
         let t = Instant::now();
         let b = bar(cfg.iterations as u64, &format!("train {arm}"));
         b.set_position(done as u64);

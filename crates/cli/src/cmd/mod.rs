@@ -1,5 +1,6 @@
 //! Subcommands, one module each.
 
+pub mod ablate;
 pub mod bench_sim;
 pub mod calibrate;
 pub mod demo;

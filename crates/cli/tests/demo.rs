@@ -1,0 +1,189 @@
+//! The whole pipeline at toy size through the binary: generate a tiny dataset, pretrain a
+//! tiny embedded model for two batches, run `adanav demo` on it, check that every report
+//! file exists and every table row is finite, then `--resume` the finished study and get
+//! the same results (every stage reused, same numbers).
+
+use std::path::Path;
+use std::process::Command;
+
+fn adanav(args: &[&str], cwd: &Path) -> std::process::Output {
+    let out = Command::new(env!("CARGO_BIN_EXE_adanav"))
+        .args(args)
+        .current_dir(cwd)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "adanav {args:?} failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+const PRETRAIN: &str = r#"
+episodes = "data/r2r/train/train.json.gz"
+max_episodes = 4
+epochs = 1
+trajectories_per_batch = 2
+action_samples = 4
+reason_samples = 2
+warmup_batches = 1
+[model]
+image_width = 32
+image_height = 32
+patch = 8
+patch_dims = [8, 8]
+d_model = 16
+n_layers = 2
+n_heads = 2
+mlp_ratio = 2
+max_seq = 512
+action_history = 2
+reason_history = 4
+max_reason_tokens = 12
+"#;
+
+const DEMO: &str = r#"
+data = "data"
+checkpoint = "ckpt"
+calibration_episodes = 3
+train_episodes = 2
+eval_episodes = 3
+batch = 3
+max_steps = 40
+gif_max_frames = 8
+[train]
+iterations = 2
+episodes_per_iteration = 1
+group_size = 2
+checkpoint_every = 1
+"#;
+
+#[test]
+fn demo_pipeline_writes_a_complete_report_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    adanav(
+        &[
+            "generate",
+            "--out",
+            "data",
+            "--train",
+            "4",
+            "--val-seen",
+            "3",
+            "--val-unseen",
+            "3",
+            "--quiet",
+        ],
+        root,
+    );
+    std::fs::write(root.join("pretrain.toml"), PRETRAIN).unwrap();
+    adanav(
+        &["pretrain", "--config", "pretrain.toml", "--out", "ckpt"],
+        root,
+    );
+    for f in [
+        "model.safetensors",
+        "config.json",
+        "tokenizer.json",
+        "pretrain_log.jsonl",
+    ] {
+        assert!(
+            root.join("ckpt").join(f).is_file(),
+            "checkpoint file {f} missing"
+        );
+    }
+    std::fs::write(root.join("demo.toml"), DEMO).unwrap();
+    adanav(&["demo", "--config", "demo.toml", "--out", "report"], root);
+    let report = root.join("report");
+    for f in [
+        "results.md",
+        "results.json",
+        "study.json",
+        "episode.gif",
+        "plots/entropy_by_step.png",
+        "plots/reasoning_histogram.png",
+        "plots/mode_by_step.png",
+        "plots/hard_share.png",
+        "calibration/p85_calibration.json",
+        "train/main/checkpoint.json",
+    ] {
+        assert!(report.join(f).is_file(), "{f} missing");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("results.json")).unwrap())
+            .unwrap();
+    let main = json["tables"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["id"] == "main")
+        .expect("main table");
+    let rows = main["rows"].as_array().unwrap();
+    let names: Vec<&str> = rows.iter().map(|r| r["name"].as_str().unwrap()).collect();
+    assert_eq!(
+        names,
+        [
+            "base",
+            "always",
+            "interval-5",
+            "random",
+            "w/o RL",
+            "w/o HP",
+            "AdaNav"
+        ]
+    );
+    for r in rows {
+        assert_eq!(r["episodes"], 3, "{r}");
+        for k in [
+            "ne",
+            "os",
+            "sr",
+            "spl",
+            "ndtw",
+            "reasoning_calls_per_episode",
+            "reasoning_tokens_per_episode",
+            "decision_steps_per_episode",
+            "wall_ms_per_episode",
+        ] {
+            let v = r[k].as_f64().unwrap_or(f64::NAN);
+            assert!(v.is_finite(), "{} {k} = {}", r["name"], r[k]);
+        }
+    }
+    // Reasoning variants reason, the base does not.
+    let calls = |name: &str| {
+        rows.iter().find(|r| r["name"] == name).unwrap()["reasoning_calls_per_episode"]
+            .as_f64()
+            .unwrap()
+    };
+    assert_eq!(calls("base"), 0.0);
+    assert!(calls("always") > 0.0);
+    let md = std::fs::read_to_string(report.join("results.md")).unwrap();
+    assert!(md.contains("| AdaNav |") && md.contains("AdaNav SR vs base"));
+    // Resuming a finished study reuses every stage and gives the same numbers.
+    adanav(
+        &[
+            "demo",
+            "--config",
+            "demo.toml",
+            "--out",
+            "report",
+            "--resume",
+        ],
+        root,
+    );
+    let again: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("results.json")).unwrap())
+            .unwrap();
+    assert_eq!(again["tables"], json["tables"]);
+    // Without --resume the existing study is refused.
+    let out = Command::new(env!("CARGO_BIN_EXE_adanav"))
+        .args(["demo", "--config", "demo.toml", "--out", "report"])
+        .current_dir(root)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--resume"));
+}
