@@ -59,7 +59,9 @@ fn entropy_is_the_exact_softmax_entropy_of_the_generated_tokens() {
         FrameRef { frame: 0, step: 0 },
         Task::Act,
     );
-    let x = vla.embed(&[prompt.clone()], Some(&ft), special.pad, 0).unwrap();
+    let x = vla
+        .embed(&[prompt.clone()], Some(&ft), special.pad, 0)
+        .unwrap();
     let h = vla.hidden(&x, None, false).unwrap();
     let t = h.dim(1).unwrap();
     let direct = vla
@@ -164,7 +166,11 @@ fn cached_generation_equals_full_recomputation() {
 #[test]
 fn reasoning_text_enters_the_context_and_changes_the_action_distribution() {
     let frame = test_frame(32, 32, 5);
-    let mut model = EmbeddedModel::new(tiny(3), ParserConfig::default(), GenerationConfig::default());
+    let mut model = EmbeddedModel::new(
+        tiny(3),
+        ParserConfig::default(),
+        GenerationConfig::default(),
+    );
     model.begin(&[start("a"), start("b")]).unwrap();
     let reqs = [
         ActRequest {
@@ -204,7 +210,10 @@ fn reasoning_text_enters_the_context_and_changes_the_action_distribution() {
         .zip(&a0[0])
         .map(|(x, y)| (x - y).abs())
         .fold(0f32, f32::max);
-    assert!(diff > 1e-4, "the reasoning text did not change the action logits");
+    assert!(
+        diff > 1e-4,
+        "the reasoning text did not change the action logits"
+    );
 }
 
 #[test]
@@ -244,16 +253,20 @@ fn checkpoint_round_trip_and_clear_errors() {
     assert!(e.contains("model.safetensors"), "{e}");
     let empty = tempfile::tempdir().unwrap();
     let e = load_checkpoint(empty.path()).unwrap_err().to_string();
-    assert!(e.contains("config.json") && e.contains("adanav pretrain"), "{e}");
+    assert!(
+        e.contains("config.json") && e.contains("adanav pretrain"),
+        "{e}"
+    );
     // A frame of the wrong size is refused with the sizes named.
-    let mut m3 = EmbeddedModel::new(tiny(6), ParserConfig::default(), GenerationConfig::default());
+    let mut m3 = EmbeddedModel::new(
+        tiny(6),
+        ParserConfig::default(),
+        GenerationConfig::default(),
+    );
     m3.begin(&[start("y")]).unwrap();
     let big = test_frame(64, 64, 0);
     let e = m3
-        .act(&[ActRequest {
-            slot: 0,
-            obs: &big,
-        }])
+        .act(&[ActRequest { slot: 0, obs: &big }])
         .unwrap_err()
         .to_string();
     assert!(e.contains("64x64") && e.contains("32x32"), "{e}");
@@ -325,9 +338,15 @@ fn pretrain_runs_resumes_exactly_and_loads() {
     assert!(rest.finished);
     let wa = std::fs::read(a.path().join("model.safetensors")).unwrap();
     let wb = std::fs::read(b.path().join("model.safetensors")).unwrap();
-    assert!(wa == wb, "resumed weights differ from the uninterrupted run");
+    assert!(
+        wa == wb,
+        "resumed weights differ from the uninterrupted run"
+    );
     let log = std::fs::read_to_string(a.path().join(LOG_FILE)).unwrap();
-    let lines: Vec<serde_json::Value> = log.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let lines: Vec<serde_json::Value> = log
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     assert_eq!(lines.len(), 4);
     for l in &lines {
         let la = l["action_loss"].as_f64().unwrap();

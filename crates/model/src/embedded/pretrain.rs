@@ -7,7 +7,8 @@
 //!    each mode from this or an earlier decision), so it acts in every trigger regime;
 //! 2. reasoning texts of every mode, from the long frame history.
 //!
-//! Loss = CE(action tokens) + `reason_loss_weight` * CE(reasoning tokens). AdamW with linear
+//! Loss = CE(action tokens, inflection-weighted like VLN-CE's behaviour cloning) +
+//! `reason_loss_weight` * CE(reasoning tokens). AdamW with linear
 //! warm-up and cosine decay, global-norm gradient clipping. Batches are groups of whole
 //! trajectories so each rendered frame is encoded once per batch. Resumable: weights,
 //! optimizer moments and the batch counter are checkpointed; every random choice is
@@ -71,6 +72,10 @@ pub struct PretrainConfig {
     pub reason_samples: usize,
     /// Weight of the reasoning loss (default 0.5).
     pub reason_loss_weight: f64,
+    /// Weight of action examples at inflection points, where the expert's action text
+    /// differs from the one at the previous decision (VLN-CE's inflection weighting against
+    /// collapsing onto the majority action; 1 disables; default 3.2, VLN-CE's R2R value).
+    pub inflection_weight: f64,
     /// Probability that an example's memory holds no text of a given mode (default 0.4).
     pub memory_empty_prob: f64,
     /// Probability that a kept memory text is from the example's own decision rather than
@@ -105,6 +110,7 @@ impl Default for PretrainConfig {
             action_samples: 12,
             reason_samples: 3,
             reason_loss_weight: 0.5,
+            inflection_weight: 3.2,
             memory_empty_prob: 0.4,
             memory_current_prob: 0.5,
             lr: 1.5e-3,
@@ -259,11 +265,14 @@ fn sample_memory(
     mem
 }
 
-/// One built batch: sequences and their targets, for actions and for reasoning.
+/// Sequences, their targets and per-sequence weights.
+type Examples = (Vec<Sequence>, Vec<Vec<(usize, u32)>>, Vec<f32>);
+
+/// One built batch: examples for actions and for reasoning.
 struct Batch {
     frames: Vec<RgbFrame>,
-    act: (Vec<Sequence>, Vec<Vec<(usize, u32)>>),
-    reason: (Vec<Sequence>, Vec<Vec<(usize, u32)>>),
+    act: Examples,
+    reason: Examples,
 }
 
 fn with_targets(net: &LoadedVla, mut seq: Sequence, out: &[u32]) -> (Sequence, Vec<(usize, u32)>) {
@@ -295,8 +304,8 @@ fn build_batch(
     let special = *net.tokenizer.special();
     let vcfg = net.vla.config();
     let mut frames = Vec::new();
-    let mut act = (Vec::new(), Vec::new());
-    let mut reason = (Vec::new(), Vec::new());
+    let mut act: Examples = (Vec::new(), Vec::new(), Vec::new());
+    let mut reason: Examples = (Vec::new(), Vec::new(), Vec::new());
     for &ti in members {
         let t = &trajs[ti];
         let tt = &toks[ti];
@@ -340,8 +349,14 @@ fn build_batch(
         for &j in order.iter().take(cfg.action_samples) {
             let mem = sample_memory(tt, j, None, cfg, rng);
             let (s, tg) = with_targets(net, prompt_at(j, Task::Act, &mem), &tt.decisions[j].1);
+            let inflection = j == 0 || tt.decisions[j].1 != tt.decisions[j - 1].1;
             act.0.push(s);
             act.1.push(tg);
+            act.2.push(if inflection {
+                cfg.inflection_weight as f32
+            } else {
+                1.0
+            });
         }
         for _ in 0..cfg.reason_samples {
             let j = rng.random_range(0..n);
@@ -351,6 +366,7 @@ fn build_batch(
             let (s, tg) = with_targets(net, prompt_at(j, Task::Reason(mode), &mem), target);
             reason.0.push(s);
             reason.1.push(tg);
+            reason.2.push(1.0);
         }
     }
     Ok(Batch {
@@ -581,7 +597,9 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
         let px = net.vla.vision().pixels(&refs, net.vla.device())?;
         let ft = net.vla.vision().forward(&px)?;
         let pad = net.tokenizer.special().pad;
-        let la = net.vla.loss(&batch.act.0, &batch.act.1, Some(&ft), pad)?;
+        let la = net
+            .vla
+            .loss(&batch.act.0, &batch.act.1, &batch.act.2, Some(&ft), pad)?;
         let total_loss: Tensor;
         let lr_val;
         let la_v = la.to_scalar::<f32>()? as f64;
@@ -589,9 +607,13 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
         if batch.reason.0.is_empty() {
             total_loss = la;
         } else {
-            let lr_ = net
-                .vla
-                .loss(&batch.reason.0, &batch.reason.1, Some(&ft), pad)?;
+            let lr_ = net.vla.loss(
+                &batch.reason.0,
+                &batch.reason.1,
+                &batch.reason.2,
+                Some(&ft),
+                pad,
+            )?;
             lr_v = lr_.to_scalar::<f32>()? as f64;
             total_loss = (la + (lr_ * cfg.reason_loss_weight)?)?;
         }

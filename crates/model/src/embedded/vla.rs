@@ -302,13 +302,15 @@ impl Vla {
         Ok((out, all_logits))
     }
 
-    /// Teacher-forced next-token loss over a batch: `seqs[b]` is prompt + target ids + EOS
-    /// (all as pieces) and `targets[b]` lists `(position, id)` pairs: the hidden state at
-    /// `position` must predict `id`. Returns the mean cross-entropy over all targets.
+    /// Teacher-forced next-token loss over a batch: `seqs[b]` is prompt + target ids (all
+    /// as pieces) and `targets[b]` lists `(position, id)` pairs: the hidden state at
+    /// `position` must predict `id`. `weights[b]` weighs every target of sequence `b`
+    /// (VLN-CE's inflection weighting); the loss is the weighted mean cross-entropy.
     pub fn loss(
         &self,
         seqs: &[Sequence],
         targets: &[Vec<(usize, u32)>],
+        weights: &[f32],
         frames: Option<&FrameTokens>,
         pad: u32,
     ) -> Result<Tensor> {
@@ -317,10 +319,13 @@ impl Vla {
         let h = self.hidden(&x, None, true)?.reshape((b * t, d))?;
         let mut rows = Vec::new();
         let mut ids = Vec::new();
+        let mut w = Vec::new();
         for (bi, tg) in targets.iter().enumerate() {
+            let wi = weights.get(bi).copied().unwrap_or(1.0);
             for &(p, id) in tg {
                 rows.push((bi * t + p) as u32);
                 ids.push(id);
+                w.push(wi);
             }
         }
         if rows.is_empty() {
@@ -328,10 +333,13 @@ impl Vla {
                 "loss over a batch without targets".into(),
             ));
         }
+        let total: f32 = w.iter().sum();
         let hr = h.index_select(&Tensor::new(rows.as_slice(), &self.device)?, 0)?;
-        let logits = self.logits(&hr)?;
-        let tgt = Tensor::new(ids.as_slice(), &self.device)?;
-        Ok(candle_nn::loss::cross_entropy(&logits, &tgt)?)
+        let logp = candle_nn::ops::log_softmax(&self.logits(&hr)?, D::Minus1)?;
+        let tgt = Tensor::new(ids.as_slice(), &self.device)?.unsqueeze(1)?;
+        let picked = logp.gather(&tgt, 1)?.squeeze(1)?;
+        let wt = Tensor::new(w.as_slice(), &self.device)?;
+        Ok(((picked * wt)?.sum_all()? * (-1.0 / total.max(1e-9) as f64))?)
     }
 
     /// Per-row log-softmax of logits (for tests and diagnostics).
