@@ -60,7 +60,7 @@ fn entropy_is_the_exact_softmax_entropy_of_the_generated_tokens() {
         Task::Act,
     );
     let x = vla
-        .embed(&[prompt.clone()], Some(&ft), special.pad, 0)
+        .embed(std::slice::from_ref(&prompt), Some(&ft), special.pad, 0)
         .unwrap();
     let h = vla.hidden(&x, None, false).unwrap();
     let t = h.dim(1).unwrap();

@@ -107,7 +107,7 @@ impl VlaConfig {
     /// Checks the shapes fit together.
     pub fn validate(&self) -> Result<()> {
         let bad = |field: &'static str, problem: String| Err(ModelError::Config { field, problem });
-        if self.d_model == 0 || self.n_heads == 0 || self.d_model % self.n_heads != 0 {
+        if self.d_model == 0 || self.n_heads == 0 || !self.d_model.is_multiple_of(self.n_heads) {
             return bad(
                 "d_model",
                 format!(
@@ -119,8 +119,8 @@ impl VlaConfig {
         // The feature map has one cell per patch.
         let p = self.patch as u32;
         if p == 0
-            || self.image_width % p != 0
-            || self.image_height % p != 0
+            || !self.image_width.is_multiple_of(p)
+            || !self.image_height.is_multiple_of(p)
             || self.image_width == 0
             || self.image_height == 0
         {
@@ -137,7 +137,7 @@ impl VlaConfig {
             ("current_grid", self.current_grid),
             ("history_grid", self.history_grid),
         ] {
-            if g == 0 || fw as usize % g != 0 || fh as usize % g != 0 {
+            if g == 0 || !(fw as usize).is_multiple_of(g) || !(fh as usize).is_multiple_of(g) {
                 return bad(
                     field,
                     format!("{g} must divide the {fw}x{fh} feature map (image / patch)"),

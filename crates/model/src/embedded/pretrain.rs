@@ -471,11 +471,7 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
             "holds a pretraining run already: pass --resume to continue it, or choose another --out",
         ));
     }
-    let t_roll = Instant::now();
     let (source, trajs) = build_trajectories(cfg, opts.progress)?;
-    if std::env::var_os("ADANAV_PROFILE").is_some() {
-        eprintln!("rollouts {:.2}s", t_roll.elapsed().as_secs_f64());
-    }
     let per_epoch = trajs.len().div_ceil(cfg.trajectories_per_batch);
     let total = per_epoch * cfg.epochs;
 
@@ -584,11 +580,9 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
         let lo = within * cfg.trajectories_per_batch;
         let members = &order[lo..(lo + cfg.trajectories_per_batch).min(order.len())];
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(1_000_003 * (b as u64 + 1)));
-        let tp = Instant::now();
         let batch = build_batch(
             &net, cfg, &source, &trajs, &toks, members, &camera, &mut rng,
         )?;
-        let t_build = tp.elapsed().as_secs_f64();
         if batch.act.0.is_empty() {
             state.batches_done += 1;
             continue;
@@ -601,7 +595,6 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
             .vla
             .loss(&batch.act.0, &batch.act.1, &batch.act.2, Some(&ft), pad)?;
         let total_loss: Tensor;
-        let lr_val;
         let la_v = la.to_scalar::<f32>()? as f64;
         let mut lr_v = 0f64;
         if batch.reason.0.is_empty() {
@@ -617,17 +610,12 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
             lr_v = lr_.to_scalar::<f32>()? as f64;
             total_loss = (la + (lr_ * cfg.reason_loss_weight)?)?;
         }
-        let t_fwd = tp.elapsed().as_secs_f64();
         let mut grads = total_loss.backward()?;
-        let t_bwd = tp.elapsed().as_secs_f64();
         clip_grads(&mut grads, &vars, cfg.grad_clip)?;
-        lr_val = lr_at(cfg, b, total);
+        let lr_val = lr_at(cfg, b, total);
         opt.set_lr(lr_val);
         opt.step(Some(&grads))
             .map_err(|e| ModelError::Tensor(e.to_string()))?;
-        if std::env::var_os("ADANAV_PROFILE").is_some() {
-            eprintln!("batch {b}: build {t_build:.3}s fwd {:.3}s bwd {:.3}s opt {:.3}s frames {} act {} reason {}", t_fwd - t_build, t_bwd - t_fwd, tp.elapsed().as_secs_f64() - t_bwd, batch.frames.len(), batch.act.0.len(), batch.reason.0.len());
-        }
         state.batches_done += 1;
         calls_batches += 1;
         acc_a += la_v;
