@@ -24,6 +24,8 @@ enum Command {
     Render(cmd::render::Args),
     /// Benchmark the simulator (step + render throughput, geodesic field, generation).
     BenchSim(cmd::bench_sim::Args),
+    /// Benchmark the embedded model in the agent loop (decision latency, env steps/s).
+    BenchModel(cmd::bench_model::Args),
     /// Score trajectories (VLN-CE r2r inference format) with the VLN-CE metrics.
     Score(cmd::score::Args),
     /// Evaluate the agent loop with a base model (OpenAI-compatible server) on an episodes file.
@@ -56,6 +58,7 @@ fn main() -> ExitCode {
         Command::Generate(a) => cmd::generate::run(a),
         Command::Render(a) => cmd::render::run(a),
         Command::BenchSim(a) => cmd::bench_sim::run(a),
+        Command::BenchModel(a) => cmd::bench_model::run(a),
         Command::Score(a) => cmd::score::run(a),
         Command::Eval(a) => cmd::eval::run(a),
         Command::Calibrate(a) => cmd::calibrate::run(a),

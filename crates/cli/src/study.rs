@@ -39,7 +39,7 @@ pub struct StudyConfig {
     /// Root seed of training and evaluation (default 0).
     pub seed: u64,
     /// Dataset directory (`adanav generate --out`; generated with the defaults when
-    /// missing; default `data`).
+    /// missing; default `data/default`).
     pub data: PathBuf,
     /// Embedded-model checkpoint (default `models/vla-base`).
     pub checkpoint: PathBuf,
@@ -98,7 +98,7 @@ impl Default for StudyConfig {
     fn default() -> Self {
         StudyConfig {
             seed: 0,
-            data: PathBuf::from("data"),
+            data: PathBuf::from("data/default"),
             checkpoint: PathBuf::from(crate::cmd::eval::DEFAULT_CHECKPOINT),
             calibration_episodes: 100,
             calibration_percentile: 85.0,

@@ -64,7 +64,7 @@ pub struct Args {
     #[arg(long, default_value = "val_unseen")]
     pub split: String,
     /// Dataset directory (`adanav generate --out`) when --episodes is not given.
-    #[arg(long, default_value = "data")]
+    #[arg(long, default_value = "data/default")]
     pub data: PathBuf,
     /// Embedded-model checkpoint directory (`adanav pretrain --out`).
     #[arg(long, default_value = DEFAULT_CHECKPOINT)]

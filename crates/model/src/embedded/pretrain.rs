@@ -53,7 +53,7 @@ pub const LOG_FILE: &str = "pretrain_log.jsonl";
 pub struct PretrainConfig {
     /// Root seed of initialisation, perturbations and batch order (default 0).
     pub seed: u64,
-    /// Episodes file to learn from (default `data/r2r/train/train.json.gz`).
+    /// Episodes file to learn from (default `data/default/r2r/train/train.json.gz`).
     pub episodes: PathBuf,
     /// Use only the first N episodes of the file (default: all).
     pub max_episodes: Option<usize>,
@@ -76,7 +76,10 @@ pub struct PretrainConfig {
     /// differs from the one at the previous decision (VLN-CE's inflection weighting against
     /// collapsing onto the majority action; 1 disables; default 3.2, VLN-CE's R2R value).
     pub inflection_weight: f64,
-    /// Probability that an example's memory holds no text of a given mode (default 0.4).
+    /// Probability that an action example has no reasoning memory at all: the regime of an
+    /// agent that never reasons (default 0.4).
+    pub memory_none_prob: f64,
+    /// Otherwise, probability that the memory holds no text of a given mode (default 0.5).
     pub memory_empty_prob: f64,
     /// Probability that a kept memory text is from the example's own decision rather than
     /// an earlier one (default 0.5).
@@ -101,7 +104,7 @@ impl Default for PretrainConfig {
     fn default() -> Self {
         PretrainConfig {
             seed: 0,
-            episodes: PathBuf::from("data/r2r/train/train.json.gz"),
+            episodes: PathBuf::from("data/default/r2r/train/train.json.gz"),
             max_episodes: None,
             model: VlaConfig::default(),
             trajectory: TrajectoryConfig::default(),
@@ -111,7 +114,8 @@ impl Default for PretrainConfig {
             reason_samples: 3,
             reason_loss_weight: 0.5,
             inflection_weight: 3.2,
-            memory_empty_prob: 0.4,
+            memory_none_prob: 0.4,
+            memory_empty_prob: 0.5,
             memory_current_prob: 0.5,
             lr: 1.5e-3,
             warmup_batches: 100,
@@ -248,6 +252,11 @@ fn sample_memory(
     rng: &mut ChaCha8Rng,
 ) -> Memory {
     let mut mem = Memory::default();
+    // Reasoning examples always see what was reasoned before (if anything); action
+    // examples also train the no-reasoning regime.
+    if exclude.is_none() && rng.random::<f64>() < cfg.memory_none_prob {
+        return mem;
+    }
     for m in ReasoningMode::ALL {
         if rng.random::<f64>() < cfg.memory_empty_prob {
             continue;
