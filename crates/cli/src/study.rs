@@ -43,13 +43,13 @@ pub struct StudyConfig {
     pub data: PathBuf,
     /// Embedded-model checkpoint (default `models/vla-base`).
     pub checkpoint: PathBuf,
-    /// val_seen episodes run without reasoning to calibrate tau0 (default 100).
+    /// val_seen episodes run without reasoning to calibrate tau0 (default 40).
     pub calibration_episodes: usize,
     /// Percentile of per-episode maximal entropy that sets tau0 (default 85).
     pub calibration_percentile: f64,
-    /// First N train episodes the UAR block trains on (default 64).
+    /// First N train episodes the UAR block trains on (default 12).
     pub train_episodes: usize,
-    /// First N val_unseen episodes evaluated (default 150).
+    /// First N val_unseen episodes evaluated (default 50).
     pub eval_episodes: usize,
     /// Interval of the fixed-interval baseline, decision steps (default 5).
     pub interval: u32,
@@ -100,15 +100,15 @@ impl Default for StudyConfig {
             seed: 0,
             data: PathBuf::from("data/default"),
             checkpoint: PathBuf::from(crate::cmd::eval::DEFAULT_CHECKPOINT),
-            calibration_episodes: 100,
+            calibration_episodes: 40,
             calibration_percentile: 85.0,
-            train_episodes: 64,
-            eval_episodes: 150,
+            train_episodes: 12,
+            eval_episodes: 50,
             interval: 5,
             batch: 16,
             train: TrainConfig {
-                iterations: 16,
-                episodes_per_iteration: 4,
+                iterations: 6,
+                episodes_per_iteration: 2,
                 group_size: 4,
                 checkpoint_every: 1,
                 ..TrainConfig::default()

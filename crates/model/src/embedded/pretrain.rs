@@ -57,6 +57,10 @@ pub struct PretrainConfig {
     pub episodes: PathBuf,
     /// Use only the first N episodes of the file (default: all).
     pub max_episodes: Option<usize>,
+    /// Start from this checkpoint's weights and tokenizer instead of a random
+    /// initialisation (a second training phase; its architecture must equal `model`;
+    /// default: none).
+    pub init_from: Option<PathBuf>,
     /// Architecture.
     pub model: VlaConfig,
     /// Expert rollouts and oracle texts.
@@ -106,6 +110,7 @@ impl Default for PretrainConfig {
             seed: 0,
             episodes: PathBuf::from("data/default/r2r/train/train.json.gz"),
             max_episodes: None,
+            init_from: None,
             model: VlaConfig::default(),
             trajectory: TrajectoryConfig::default(),
             epochs: 1,
@@ -506,8 +511,22 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
                     .chain(ReasoningMode::ALL.iter().map(|m| d.oracle.get(*m)))
             }))
         });
-        let tok = VlaTokenizer::build(texts)?;
-        let net = init_random(&cfg.model, tok, cfg.seed, serde_json::Value::Null)?;
+        let net = match &cfg.init_from {
+            Some(dir) => {
+                let net = load_checkpoint(dir)?;
+                if net.config.model != cfg.model {
+                    return Err(file_err(
+                        dir,
+                        "init_from: its architecture differs from the config's [model]",
+                    ));
+                }
+                net
+            }
+            None => {
+                let tok = VlaTokenizer::build(texts)?;
+                init_random(&cfg.model, tok, cfg.seed, serde_json::Value::Null)?
+            }
+        };
         (
             net,
             PretrainState {
