@@ -51,6 +51,7 @@ fn main() -> ExitCode {
             | Command::Calibrate(_)
             | Command::Demo(_)
             | Command::Ablate(_)
+            | Command::BenchModel(_)
     ) {
         adanav_model::embedded::configure_inference_threads();
     }

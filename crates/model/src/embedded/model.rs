@@ -437,23 +437,19 @@ impl NavModel for EmbeddedModel {
     }
 }
 
-/// Configures the process for in-process inference: the global rayon pool runs episode
-/// slots in parallel (one thread per core), and candle's matrix products run single
-/// threaded (`RAYON_NUM_THREADS=1`, which candle reads on every product; rayon reads it
-/// only when its pool starts, already done here). At inference the products are tiny
-/// (one token at a time), and a 2-thread product costs more in wake-ups than it saves:
-/// 3.7 ms instead of 8.2 ms per action decision at batch 1 on the 2-core reference machine.
-/// Call it first thing in `main`, before any other thread exists; a no-op after the
-/// first call.
+/// Configures the process for in-process inference: everything on one thread (the global
+/// rayon pool with one thread, and `RAYON_NUM_THREADS=1`, which candle reads on every
+/// matrix product). At inference the tensors are tiny (one token at a time) and candle's
+/// internal parallel loops cost more in thread wake-ups than they save: measured with
+/// `adanav bench-model` on the 2-core reference machine, one thread gave 236 decisions/s at
+/// batch 1 and 258 at batch 16, against 111 and 223 with a 2-thread pool. Call it first
+/// thing in `main`, before any other thread exists; a no-op after the first call.
 pub fn configure_inference_threads() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
-        let n = std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1);
         // An error means a pool exists already (then its size stays).
         let _ = rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
+            .num_threads(1)
             .build_global();
         std::env::set_var("RAYON_NUM_THREADS", "1");
     });
