@@ -214,8 +214,14 @@ pub fn write_main_report(study: &mut Study, main: &MainRun) -> anyhow::Result<()
         ),
     ];
     if let Some(share) = hard.overall {
+        // The chance level (share of decision steps that lie in base-failed episodes) is
+        // what a trigger blind to difficulty would get; say it beside the share.
+        let what = format!(
+            "share of AdaNav's triggers in base-failed episodes (chance level {})",
+            fmt_pct(hard.chance)
+        );
         comparisons.push(absolute(
-            "share of AdaNav's triggers in base-failed episodes",
+            &what,
             share * 100.0,
             "%",
             Some(73.0),
