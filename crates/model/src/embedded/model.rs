@@ -7,7 +7,8 @@
 //! The action entropy is exact: every generated token's full-vocabulary logits are
 //! returned (`TokenDistributions::FullLogits`) for the action text's tokens (EOS
 //! excluded). Decoding is greedy unless a temperature is set, in which case each slot
-//! samples from its rollout seed. Slots run in parallel on the rayon pool.
+//! samples from its rollout seed. Slots run on the rayon pool: in parallel when it has
+//! several threads; [`configure_inference_threads`] gives it one, which measured faster.
 
 use std::time::Instant;
 
