@@ -237,6 +237,61 @@ fn sample(logits: &[f32], temperature: f64, rng: &mut ChaCha8Rng) -> u32 {
     (w.len() - 1) as u32
 }
 
+/// Runs `f` for each `(slot, request)` on the rayon pool (slots are disjoint, so each call
+/// owns its slot) and returns the outputs in request order. A slot requested twice or out
+/// of range is an error of `call`; a failing slot's error names its episode.
+fn run_slots<T, O, F>(
+    slots: &mut [Slot],
+    requests: Vec<(usize, T)>,
+    call: &'static str,
+    f: F,
+) -> adanav::Result<Vec<O>>
+where
+    T: Send,
+    O: Send,
+    F: Fn(&mut Slot, T) -> Result<O> + Sync,
+{
+    let n = requests.len();
+    let mut order: Vec<(usize, usize, T)> = requests
+        .into_iter()
+        .enumerate()
+        .map(|(k, (slot, t))| (slot, k, t))
+        .collect();
+    order.sort_by_key(|o| o.0);
+    if order.windows(2).any(|w| w[0].0 == w[1].0) {
+        return Err(adanav::CoreError::config(
+            call,
+            "a slot was requested twice in one call",
+        ));
+    }
+    if let Some(o) = order.iter().find(|o| o.0 >= slots.len()) {
+        return Err(adanav::CoreError::config(call, format!("no slot {}", o.0)));
+    }
+    let mut work = Vec::with_capacity(n);
+    let mut it = order.into_iter().peekable();
+    for (i, s) in slots.iter_mut().enumerate() {
+        if it.peek().is_some_and(|o| o.0 == i) {
+            if let Some((_, k, t)) = it.next() {
+                work.push((s, k, t));
+            }
+        }
+    }
+    let results: Vec<(usize, adanav::Result<O>)> = work
+        .into_par_iter()
+        .map(|(slot, k, t)| {
+            let eid = slot.episode_id.clone();
+            (k, f(slot, t).map_err(|e| core_err(call, &eid, e)))
+        })
+        .collect();
+    let mut outs: Vec<Option<O>> = (0..n).map(|_| None).collect();
+    for (k, r) in results {
+        outs[k] = Some(r?);
+    }
+    outs.into_iter()
+        .map(|o| o.ok_or_else(|| adanav::CoreError::config(call, "a request got no output")))
+        .collect()
+}
+
 impl NavModel for EmbeddedModel {
     type Obs = RgbFrame;
 
@@ -284,135 +339,51 @@ impl NavModel for EmbeddedModel {
         let net = &self.net;
         let gen = self.gen;
         let parser = &self.parser;
-        let mut order: Vec<(usize, &RgbFrame, usize)> = requests
-            .iter()
-            .enumerate()
-            .map(|(k, r)| (r.slot, r.obs, k))
-            .collect();
-        order.sort_by_key(|o| o.0);
-        if order.windows(2).any(|w| w[0].0 == w[1].0) {
-            return Err(adanav::CoreError::config(
-                "act",
-                "a slot was requested twice in one call",
-            ));
-        }
-        if let Some(o) = order.iter().find(|o| o.0 >= self.slots.len()) {
-            return Err(adanav::CoreError::config("act", format!("no slot {}", o.0)));
-        }
-        // Pair each requested slot with its request (slots are disjoint: parallel safe).
-        let mut work: Vec<(&mut Slot, &RgbFrame, usize)> = Vec::with_capacity(order.len());
-        let mut it = order.into_iter().peekable();
-        for (i, s) in self.slots.iter_mut().enumerate() {
-            if let Some(&(slot, obs, k)) = it.peek() {
-                if slot == i {
-                    work.push((s, obs, k));
-                    it.next();
-                }
+        let reqs = requests.iter().map(|r| (r.slot, r.obs)).collect();
+        run_slots(&mut self.slots, reqs, "act", |slot, obs| {
+            let t0 = Instant::now();
+            if slot.reasoned {
+                slot.reasoned = false;
+            } else {
+                Self::push_frame(net, slot, obs)?;
             }
-        }
-        let results: Vec<(usize, adanav::Result<ActOutput>)> = work
-            .into_par_iter()
-            .map(|(slot, obs, k)| {
-                let t0 = Instant::now();
-                let eid = slot.episode_id.clone();
-                let mut run = || -> Result<ActOutput> {
-                    if slot.reasoned {
-                        slot.reasoned = false;
-                    } else {
-                        Self::push_frame(net, slot, obs)?;
-                    }
-                    let (ids, logits) = Self::call(net, gen, slot, Task::Act)?;
-                    let text = net.tokenizer.decode(&ids)?;
-                    let parsed = parse_action(&text, parser);
-                    let dists: Vec<Vec<f32>> = logits.into_iter().take(ids.len().max(1)).collect();
-                    Ok(ActOutput {
-                        actions: if parsed.failed {
-                            Vec::new()
-                        } else {
-                            parsed.actions
-                        },
-                        text,
-                        distributions: TokenDistributions::FullLogits(dists),
-                        obs_features: slot.obs_features.clone(),
-                        instr_features: slot.instr_features.clone(),
-                        tokens: (ids.len() + 1) as u32,
-                        wall_ms: t0.elapsed().as_secs_f64() * 1e3,
-                    })
-                };
-                let out = run().map_err(|e| core_err("act", &eid, e));
-                (k, out)
+            let (ids, logits) = Self::call(net, gen, slot, Task::Act)?;
+            let text = net.tokenizer.decode(&ids)?;
+            let parsed = parse_action(&text, parser);
+            let dists: Vec<Vec<f32>> = logits.into_iter().take(ids.len().max(1)).collect();
+            Ok(ActOutput {
+                actions: if parsed.failed {
+                    Vec::new()
+                } else {
+                    parsed.actions
+                },
+                text,
+                distributions: TokenDistributions::FullLogits(dists),
+                obs_features: slot.obs_features.clone(),
+                instr_features: slot.instr_features.clone(),
+                tokens: (ids.len() + 1) as u32,
+                wall_ms: t0.elapsed().as_secs_f64() * 1e3,
             })
-            .collect();
-        let mut outs: Vec<Option<ActOutput>> = (0..requests.len()).map(|_| None).collect();
-        for (k, r) in results {
-            outs[k] = Some(r?);
-        }
-        outs.into_iter()
-            .map(|o| o.ok_or_else(|| adanav::CoreError::config("act", "a request got no output")))
-            .collect()
+        })
     }
 
     fn reason(&mut self, requests: &[ReasonRequest]) -> adanav::Result<Vec<ReasonOutput>> {
         let net = &self.net;
         let gen = self.gen;
-        let mut order: Vec<(usize, adanav_eval::ReasoningMode, usize)> = requests
-            .iter()
-            .enumerate()
-            .map(|(k, r)| (r.slot, r.mode, k))
-            .collect();
-        order.sort_by_key(|o| o.0);
-        if order.windows(2).any(|w| w[0].0 == w[1].0) {
-            return Err(adanav::CoreError::config(
-                "reason",
-                "a slot was requested twice in one call",
-            ));
-        }
-        if let Some(o) = order.iter().find(|o| o.0 >= self.slots.len()) {
-            return Err(adanav::CoreError::config(
-                "reason",
-                format!("no slot {}", o.0),
-            ));
-        }
-        let mut work = Vec::with_capacity(order.len());
-        let mut it = order.into_iter().peekable();
-        for (i, s) in self.slots.iter_mut().enumerate() {
-            if let Some(&(slot, mode, k)) = it.peek() {
-                if slot == i {
-                    work.push((s, mode, k));
-                    it.next();
-                }
-            }
-        }
-        let results: Vec<(usize, adanav::Result<ReasonOutput>)> = work
-            .into_par_iter()
-            .map(|(slot, mode, k)| {
-                let t0 = Instant::now();
-                let eid = slot.episode_id.clone();
-                let mut run = || -> Result<ReasonOutput> {
-                    let (ids, _) = Self::call(net, gen, slot, Task::Reason(mode))?;
-                    let text = net.tokenizer.decode(&ids)?;
-                    let tokens = (ids.len() + 1) as u32;
-                    slot.memory.set(mode, ids);
-                    slot.reasoned = true;
-                    Ok(ReasonOutput {
-                        text,
-                        tokens,
-                        wall_ms: t0.elapsed().as_secs_f64() * 1e3,
-                    })
-                };
-                let out = run().map_err(|e| core_err("reason", &eid, e));
-                (k, out)
+        let reqs = requests.iter().map(|r| (r.slot, r.mode)).collect();
+        run_slots(&mut self.slots, reqs, "reason", |slot, mode| {
+            let t0 = Instant::now();
+            let (ids, _) = Self::call(net, gen, slot, Task::Reason(mode))?;
+            let text = net.tokenizer.decode(&ids)?;
+            let tokens = (ids.len() + 1) as u32;
+            slot.memory.set(mode, ids);
+            slot.reasoned = true;
+            Ok(ReasonOutput {
+                text,
+                tokens,
+                wall_ms: t0.elapsed().as_secs_f64() * 1e3,
             })
-            .collect();
-        let mut outs: Vec<Option<ReasonOutput>> = (0..requests.len()).map(|_| None).collect();
-        for (k, r) in results {
-            outs[k] = Some(r?);
-        }
-        outs.into_iter()
-            .map(|o| {
-                o.ok_or_else(|| adanav::CoreError::config("reason", "a request got no output"))
-            })
-            .collect()
+        })
     }
 
     fn observe(&mut self, slot: usize, obs: &RgbFrame) -> adanav::Result<()> {

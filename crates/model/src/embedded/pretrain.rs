@@ -323,7 +323,7 @@ fn build_batch(
     for &ti in members {
         let t = &trajs[ti];
         let tt = &toks[ti];
-        let renderer = source.task(t.episode_index)?.1;
+        let renderer = source.renderer(t.episode_index)?;
         let base = frames.len();
         for pose in &t.poses {
             let mut rgb = vec![0u8; camera.pixels() * 3];
@@ -590,6 +590,8 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
     let mut calls_batches = 0usize;
     let (mut acc_a, mut acc_r, mut acc_n, mut acc_ex) = (0f64, 0f64, 0usize, 0usize);
     let mut t_log = Instant::now();
+    let mut order: Vec<usize> = Vec::new();
+    let mut order_epoch: Option<usize> = None;
     while state.batches_done < total {
         if opts
             .max_batches_this_call
@@ -600,11 +602,14 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
         let b = state.batches_done;
         let epoch = b / per_epoch;
         let within = b % per_epoch;
-        // The epoch's trajectory order, then this batch's members.
-        let mut order: Vec<usize> = (0..trajs.len()).collect();
-        order.shuffle(&mut ChaCha8Rng::seed_from_u64(
-            cfg.seed ^ (0x9e37_79b9_7f4a_7c15u64.wrapping_mul(epoch as u64 + 1)),
-        ));
+        // The epoch's trajectory order (shuffled once per epoch), then this batch's members.
+        if order_epoch != Some(epoch) {
+            order = (0..trajs.len()).collect();
+            order.shuffle(&mut ChaCha8Rng::seed_from_u64(
+                cfg.seed ^ (0x9e37_79b9_7f4a_7c15u64.wrapping_mul(epoch as u64 + 1)),
+            ));
+            order_epoch = Some(epoch);
+        }
         let lo = within * cfg.trajectories_per_batch;
         let members = &order[lo..(lo + cfg.trajectories_per_batch).min(order.len())];
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(1_000_003 * (b as u64 + 1)));

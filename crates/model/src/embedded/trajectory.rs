@@ -336,6 +336,24 @@ impl RolloutSource {
         &self.episodes
     }
 
+    /// The renderer of episode `index`'s scene (no task is built: for re-rendering poses).
+    pub fn renderer(&self, index: usize) -> Result<Arc<Renderer>> {
+        let ep = self.episodes.get(index).ok_or_else(|| ModelError::Data {
+            episode_id: String::new(),
+            problem: format!(
+                "episode index {index} out of range 0..{}",
+                self.episodes.len()
+            ),
+        })?;
+        self.scenes
+            .get(&ep.scene_id)
+            .map(|(_, r)| r.clone())
+            .ok_or_else(|| ModelError::Data {
+                episode_id: ep.episode_id.0.clone(),
+                problem: "scene not prepared".into(),
+            })
+    }
+
     /// The validated task of episode `index` and its scene's renderer.
     pub fn task(&self, index: usize) -> Result<(NavTask, Arc<Renderer>)> {
         let ep = self.episodes.get(index).ok_or_else(|| ModelError::Data {
