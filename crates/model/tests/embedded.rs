@@ -358,3 +358,166 @@ fn pretrain_runs_resumes_exactly_and_loads() {
     let out = m.act(&[ActRequest { slot: 0, obs: &f }]).unwrap();
     assert!(out[0].tokens >= 1);
 }
+
+/// Trains the tiny network with Adam on `n` action examples whose label (one of four
+/// action texts) is carried only by the current frame's colour (`by_frame`) or only by one
+/// keyword hidden among random instruction words, and returns the first and last loss.
+fn fit_labels(by_frame: bool, n: usize, steps: usize) -> (f32, f32) {
+    use adanav::adamw::{AdamW, AdamWParams};
+    use adanav_model::embedded::vla::Piece;
+    use adanav_model::sim_env::RgbFrame;
+    use rand::{Rng, SeedableRng};
+    let net = tiny(3);
+    let tok = &net.tokenizer;
+    let sp = *tok.special();
+    let cfg = net.vla.config().clone();
+    let texts = [
+        "move forward 75 cm",
+        "turn left 30 degrees",
+        "turn right 45 degrees",
+        "stop",
+    ];
+    let keys = ["move", "left", "right", "stop"].map(|w| tok.encode(w).unwrap()[0]);
+    let filler = tok.encode(CORPUS[0]).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let (mut frames, mut seqs, mut targets) = (Vec::new(), Vec::new(), Vec::new());
+    for i in 0..n {
+        let label = i % 4;
+        let colour = if by_frame {
+            [
+                [200u8, 30, 30],
+                [30, 200, 30],
+                [30, 30, 200],
+                [200, 200, 30],
+            ][label]
+        } else {
+            [100, 100, 100]
+        };
+        let pixels = (cfg.image_width * cfg.image_height) as usize;
+        let rgb: Vec<u8> = (0..pixels)
+            .flat_map(|_| colour.map(|c| c.saturating_add(rng.random_range(0..40))))
+            .collect();
+        frames.push(RgbFrame {
+            width: cfg.image_width,
+            height: cfg.image_height,
+            rgb,
+        });
+        let mut instr: Vec<u32> = (0..16)
+            .map(|_| filler[rng.random_range(0..filler.len())])
+            .filter(|id| !keys.contains(id))
+            .collect();
+        if !by_frame {
+            let at = rng.random_range(0..instr.len());
+            instr.insert(at, keys[label]);
+        }
+        let mut seq = build_prompt(
+            &sp,
+            &instr,
+            &Memory::default(),
+            &[],
+            FrameRef { frame: i, step: 3 },
+            Task::Act,
+        );
+        let start = net.vla.seq_len(&seq);
+        let mut ids = tok.encode(texts[label]).unwrap();
+        seq.push(Piece::Text(ids.clone()));
+        ids.push(sp.eos);
+        targets.push(
+            ids.iter()
+                .enumerate()
+                .map(|(k, &id)| (start - 1 + k, id))
+                .collect::<Vec<_>>(),
+        );
+        seqs.push(seq);
+    }
+    let mut opt = AdamW::new(
+        net.varmap.all_vars(),
+        AdamWParams {
+            lr: 1e-2,
+            beta1: 0.9,
+            beta2: 0.95,
+            eps: 1e-8,
+            weight_decay: 0.0,
+        },
+    )
+    .unwrap();
+    let refs: Vec<&RgbFrame> = frames.iter().collect();
+    let weights = vec![1f32; n];
+    let (mut first, mut last) = (f32::NAN, f32::NAN);
+    for step in 0..steps {
+        let px = net.vla.vision().pixels(&refs, net.vla.device()).unwrap();
+        let ft = net.vla.vision().forward(&px).unwrap();
+        let loss = net
+            .vla
+            .loss(&seqs, &targets, &weights, Some(&ft), sp.pad)
+            .unwrap();
+        let v = loss.to_scalar::<f32>().unwrap();
+        if step == 0 {
+            first = v;
+        }
+        last = v;
+        opt.step(Some(&loss.backward().unwrap())).unwrap();
+    }
+    (first, last)
+}
+
+/// The learning machinery end to end (encoder, embedding pool, fused ops, decoder, loss,
+/// optimizer): labels carried only by the frame, or only by one instruction word, are fit.
+/// A broken gradient path into either input would leave the loss at the label marginal
+/// (ln 4 / 5 tokens ~ 0.28 per token).
+#[test]
+fn labels_carried_only_by_the_frame_or_only_by_a_word_are_learned() {
+    let (f0, f1) = fit_labels(true, 16, 100);
+    assert!(f1 < 0.05, "frame-only labels: loss {f0} -> {f1}");
+    let (w0, w1) = fit_labels(false, 16, 200);
+    assert!(w1 < 0.1, "word-only labels: loss {w0} -> {w1}");
+}
+
+/// A checkpoint without the pretraining-only heads (made before they existed) loads, with
+/// those heads at zero and the same actions; any other missing variable is an error that
+/// names it.
+#[test]
+fn checkpoints_without_the_training_heads_load_and_other_gaps_are_named() {
+    let net = tiny(5);
+    let dir = tempfile::tempdir().unwrap();
+    save_checkpoint(dir.path(), &net).unwrap();
+    let w = dir.path().join("model.safetensors");
+    let all = candle_core::safetensors::load(&w, &candle_core::Device::Cpu).unwrap();
+    let keep = |drop: &dyn Fn(&str) -> bool| {
+        let kept: std::collections::HashMap<String, candle_core::Tensor> = all
+            .iter()
+            .filter(|(k, _)| !drop(k))
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        candle_core::safetensors::save(&kept, &w).unwrap();
+    };
+    keep(&|k: &str| k.starts_with("aux_action.") || k.starts_with("vision.aux."));
+    let back = load_checkpoint(dir.path()).unwrap();
+    let data = back.varmap.data().lock().unwrap();
+    let head = data.get("aux_action.weight").unwrap().as_tensor().clone();
+    assert_eq!(
+        head.abs()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap(),
+        0.0
+    );
+    drop(data);
+    let frame = test_frame(32, 32, 1);
+    let act = |n: &adanav_model::embedded::LoadedVla| {
+        let px = n.vla.vision().pixels(&[&frame], n.vla.device()).unwrap();
+        n.vla
+            .vision()
+            .forward(&px)
+            .unwrap()
+            .current
+            .to_vec3::<f32>()
+            .unwrap()
+    };
+    assert_eq!(act(&back), act(&net));
+    keep(&|k: &str| k == "tok_emb");
+    let e = load_checkpoint(dir.path()).unwrap_err().to_string();
+    assert!(e.contains("tok_emb") && e.contains("missing"), "{e}");
+}

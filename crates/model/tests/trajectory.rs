@@ -115,6 +115,20 @@ fn noise_free_rollouts_follow_the_expert_to_the_goal() {
             })
             .sum();
         assert_eq!(t.poses.len(), primitives + 1);
+        // Dense labels: one per pose; at a decision pose the expert's first primitive, and
+        // in a noise-free rollout every primitive executed is the label of the pose it left.
+        assert_eq!(t.pose_labels.len(), t.poses.len());
+        for d in &t.decisions {
+            let first = parse_action(&d.action_text, &ParserConfig::default()).actions[0];
+            assert_eq!(
+                t.pose_labels[d.pose_index],
+                Some(first),
+                "{}",
+                d.action_text
+            );
+        }
+        let labelled = t.pose_labels.iter().filter(|l| l.is_some()).count();
+        assert_eq!(labelled, primitives, "every pose but the final one");
         assert_eq!(
             t.instruction,
             normalize_text(&task.episode.instruction.instruction_text)

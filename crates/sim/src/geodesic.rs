@@ -27,6 +27,10 @@ use crate::house::House;
 /// Grid cell size in metres used by [`GeodesicField::new`].
 pub const DEFAULT_CELL: f64 = 0.05;
 
+/// How far [`GeodesicField::distance`] looks for a reachable cell from a point off the
+/// free grid, metres (a few agent-radius margins; farther points stay at infinity).
+pub const SNAP_RADIUS: f64 = 0.3;
+
 /// Parent id of cells whose parent is the source point itself.
 const SOURCE: u32 = u32::MAX;
 
@@ -319,19 +323,51 @@ impl GeodesicField {
 
     /// Geodesic distance in metres from `pos` to the goal on the floor plane;
     /// `f64::INFINITY` when `pos` is not in free space or cannot reach the goal.
+    ///
+    /// A point off the free grid (inside the inflated margin of an obstacle, where
+    /// collision sliding can leave the agent, or in a pocket too narrow for a grid cell) is
+    /// first snapped to the nearest reachable cell within [`SNAP_RADIUS`], like habitat's
+    /// `snap_point` onto the navmesh: its distance is that cell's plus the straight gap.
     pub fn distance(&self, pos: [f64; 3]) -> f64 {
         let p = [pos[0], pos[2]];
-        if !pos.iter().all(|v| v.is_finite()) || !self.collider.is_free(p) {
+        if !pos.iter().all(|v| v.is_finite()) || self.dist.iter().all(|d| !d.is_finite()) {
             return f64::INFINITY;
         }
-        if self.dist.iter().all(|d| !d.is_finite()) {
-            return f64::INFINITY;
+        if self.collider.is_free(p) {
+            if self.collider.segment_free(p, self.source) {
+                return self.base + dist2(p, self.source);
+            }
+            // Any-angle: through the best visible parent of the surrounding cells.
+            if let Some(e) = self.entry(p) {
+                return e.0;
+            }
         }
-        if self.collider.segment_free(p, self.source) {
-            return self.base + dist2(p, self.source);
+        self.snapped(p).map_or(f64::INFINITY, |(d, _)| d)
+    }
+
+    /// The nearest cell with a finite distance within [`SNAP_RADIUS`] of `p`:
+    /// `(its distance + the gap to it, cell)`.
+    fn snapped(&self, p: [f64; 2]) -> Option<(f64, usize)> {
+        let r = (SNAP_RADIUS / self.cell).ceil() as i64;
+        let i0 = ((p[0] - self.origin[0]) / self.cell).floor() as i64;
+        let j0 = ((p[1] - self.origin[1]) / self.cell).floor() as i64;
+        let mut best: Option<(f64, f64, usize)> = None;
+        for j in (j0 - r)..=(j0 + r) {
+            for i in (i0 - r)..=(i0 + r) {
+                if i < 0 || j < 0 || i >= self.nx as i64 || j >= self.nz as i64 {
+                    continue;
+                }
+                let k = j as usize * self.nx + i as usize;
+                if !self.dist[k].is_finite() {
+                    continue;
+                }
+                let gap = dist2(p, self.center(k));
+                if gap <= SNAP_RADIUS && best.is_none_or(|b| gap < b.0) {
+                    best = Some((gap, self.dist[k] as f64 + gap, k));
+                }
+            }
         }
-        // Any-angle: through the best visible parent of the surrounding cells.
-        self.entry(p).map_or(f64::INFINITY, |e| e.0)
+        best.map(|(_, d, k)| (d, k))
     }
 
     /// Shortest path from `from` to the goal as string-pulled waypoints `[x, y, z]`, starting

@@ -71,10 +71,17 @@ fn open_room_geodesic_matches_euclidean_within_1_percent() {
         worst = worst.max((g - e).abs() / e);
     }
     assert!(worst < 0.01, "grid relative error {worst}");
-    assert!(f.distance([-1.0, 0.0, 1.0]).is_infinite());
     assert!(
-        f.distance([0.05, 0.0, 1.0]).is_infinite(),
-        "disc overlaps the wall"
+        f.distance([-1.0, 0.0, 1.0]).is_infinite(),
+        "outside the house"
+    );
+    // A disc overlapping the wall (where collision sliding can leave an agent) is snapped
+    // to the nearest free cell, like habitat's navmesh snapping, not given infinity.
+    let d = f.distance([0.05, 0.0, 1.0]);
+    assert!(d.is_finite(), "snapped point: {d}");
+    assert!(
+        (d - 0.95).abs() < 0.1,
+        "free cell about 0.9 m away plus the gap: {d}"
     );
 }
 

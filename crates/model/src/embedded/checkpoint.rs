@@ -141,7 +141,14 @@ pub fn save_checkpoint(dir: &Path, model: &LoadedVla) -> Result<()> {
         .map_err(|e| ck_err(&dir.join(CONFIG_FILE), e))
 }
 
-/// Reads a checkpoint directory. Errors name the file and say what is wrong.
+/// Variables of the pretraining-only auxiliary heads (vision's per-patch head, the
+/// frame-action head).
+fn is_training_head(name: &str) -> bool {
+    name.starts_with("vision.aux.") || name.starts_with("aux_action.")
+}
+
+/// Reads a checkpoint directory. Errors name the file and say what is wrong. Checkpoints
+/// without the pretraining-only auxiliary heads load with those heads at zero.
 pub fn load_checkpoint(dir: &Path) -> Result<LoadedVla> {
     let cfg_path = dir.join(CONFIG_FILE);
     let text = std::fs::read_to_string(&cfg_path).map_err(|e| {
@@ -153,18 +160,53 @@ pub fn load_checkpoint(dir: &Path) -> Result<LoadedVla> {
     let config: CheckpointConfig =
         serde_json::from_str(&text).map_err(|e| ck_err(&cfg_path, format!("bad config: {e}")))?;
     let tokenizer = VlaTokenizer::load(&dir.join(TOKENIZER_FILE))?;
-    let mut varmap = VarMap::new();
+    let varmap = VarMap::new();
     let vla = Vla::new(&config.model, tokenizer.vocab_size(), &varmap, &Device::Cpu)?;
     let weights = dir.join(WEIGHTS_FILE);
     if !weights.is_file() {
         return Err(ck_err(&weights, "missing"));
     }
-    varmap.load(&weights).map_err(|e| {
-        ck_err(
-            &weights,
-            format!("does not match config.json / tokenizer.json: {e}"),
-        )
-    })?;
+    let tensors = candle_core::safetensors::load(&weights, &Device::Cpu)
+        .map_err(|e| ck_err(&weights, format!("cannot read the weights: {e}")))?;
+    {
+        let data = varmap
+            .data()
+            .lock()
+            .map_err(|_| ck_err(&weights, "variable map lock poisoned"))?;
+        for (name, var) in data.iter() {
+            match tensors.get(name) {
+                Some(t) => {
+                    if t.dims() != var.as_tensor().dims() {
+                        return Err(ck_err(
+                            &weights,
+                            format!(
+                                "`{name}` is {:?} but config.json / tokenizer.json give {:?}",
+                                t.dims(),
+                                var.as_tensor().dims()
+                            ),
+                        ));
+                    }
+                    var.set(t).map_err(|e| ck_err(&weights, e))?;
+                }
+                // Pretraining-only heads of checkpoints made before they existed: inference
+                // never reads them; zeros keep a later `init_from` run deterministic.
+                None if is_training_head(name) => {
+                    var.set(
+                        &var.as_tensor()
+                            .zeros_like()
+                            .map_err(|e| ck_err(&weights, e))?,
+                    )
+                    .map_err(|e| ck_err(&weights, e))?;
+                }
+                None => return Err(ck_err(
+                    &weights,
+                    format!(
+                        "`{name}` is missing: the file does not match config.json / tokenizer.json"
+                    ),
+                )),
+            }
+        }
+    }
     Ok(LoadedVla {
         vla,
         varmap,

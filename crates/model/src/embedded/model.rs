@@ -7,8 +7,8 @@
 //! The action entropy is exact: every generated token's full-vocabulary logits are
 //! returned (`TokenDistributions::FullLogits`) for the action text's tokens (EOS
 //! excluded). Decoding is greedy unless a temperature is set, in which case each slot
-//! samples from its rollout seed. Slots run on the rayon pool: in parallel when it has
-//! several threads; [`configure_inference_threads`] gives it one, which measured faster.
+//! samples from its rollout seed. Slots run in parallel on [`slot_threads`] OS threads,
+//! each doing its candle work single-threaded ([`configure_inference_threads`]).
 
 use std::time::Instant;
 
@@ -19,7 +19,6 @@ use adanav::{
 use candle_core::{IndexOp, Tensor};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::checkpoint::LoadedVla;
@@ -237,8 +236,18 @@ fn sample(logits: &[f32], temperature: f64, rng: &mut ChaCha8Rng) -> u32 {
     (w.len() - 1) as u32
 }
 
-/// Runs `f` for each `(slot, request)` on the rayon pool (slots are disjoint, so each call
-/// owns its slot) and returns the outputs in request order. A slot requested twice or out
+/// Threads that run slots in parallel: `ADANAV_SLOT_THREADS` when set to a positive number,
+/// otherwise the machine's available parallelism.
+pub fn slot_threads() -> usize {
+    std::env::var("ADANAV_SLOT_THREADS")
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok())
+        .filter(|&n| n > 0)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+/// Runs `f` for each `(slot, request)` on [`slot_threads`] threads (slots are disjoint, so
+/// each call owns its slot) and returns the outputs in request order. A slot requested twice or out
 /// of range is an error of `call`; a failing slot's error names its episode.
 fn run_slots<T, O, F>(
     slots: &mut [Slot],
@@ -276,13 +285,41 @@ where
             }
         }
     }
-    let results: Vec<(usize, adanav::Result<O>)> = work
-        .into_par_iter()
-        .map(|(slot, k, t)| {
-            let eid = slot.episode_id.clone();
-            (k, f(slot, t).map_err(|e| core_err(call, &eid, e)))
+    let run = |chunk: Vec<(&mut Slot, usize, T)>| -> Vec<(usize, adanav::Result<O>)> {
+        chunk
+            .into_iter()
+            .map(|(slot, k, t)| {
+                let eid = slot.episode_id.clone();
+                (k, f(slot, t).map_err(|e| core_err(call, &eid, e)))
+            })
+            .collect()
+    };
+    // Contiguous chunks of slots on scoped OS threads; candle's own products stay on one
+    // thread each (see `configure_inference_threads`), so the cores serve whole slots.
+    let threads = slot_threads().min(work.len()).max(1);
+    let per = work.len().div_ceil(threads);
+    let mut chunks: Vec<Vec<(&mut Slot, usize, T)>> = Vec::with_capacity(threads);
+    let mut rest = work.into_iter();
+    for _ in 0..threads {
+        chunks.push(rest.by_ref().take(per).collect());
+    }
+    let results: Vec<(usize, adanav::Result<O>)> = if chunks.len() <= 1 {
+        chunks.into_iter().flat_map(run).collect()
+    } else {
+        std::thread::scope(|scope| {
+            let mut chunks = chunks.into_iter();
+            let first = chunks.next().unwrap_or_default();
+            let handles: Vec<_> = chunks.map(|c| scope.spawn(|| run(c))).collect();
+            let mut all = run(first);
+            for h in handles {
+                match h.join() {
+                    Ok(r) => all.extend(r),
+                    Err(p) => std::panic::resume_unwind(p),
+                }
+            }
+            all
         })
-        .collect();
+    };
     let mut outs: Vec<Option<O>> = (0..n).map(|_| None).collect();
     for (k, r) in results {
         outs[k] = Some(r?);
@@ -414,7 +451,8 @@ impl NavModel for EmbeddedModel {
 /// matrix product). At inference the tensors are tiny (one token at a time) and candle's
 /// internal parallel loops cost more in thread wake-ups than they save: measured with
 /// `adanav bench-model` on the 2-core reference machine, one thread gave 236 decisions/s at
-/// batch 1 and 258 at batch 16, against 111 and 223 with a 2-thread pool. Call it first
+/// batch 1 and 258 at batch 16, against 111 and 223 with a 2-thread pool. Parallelism
+/// comes from whole slots on OS threads instead ([`slot_threads`]). Call it first
 /// thing in `main`, before any other thread exists; a no-op after the first call.
 pub fn configure_inference_threads() {
     static ONCE: std::sync::Once = std::sync::Once::new();

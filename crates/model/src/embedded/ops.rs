@@ -1,9 +1,13 @@
-//! A softmax over the last dimension with a fused CPU forward and an analytic backward
-//! (candle's fused `softmax_last_dim` has no backward, and the composed `softmax`'s
-//! backward runs five element-wise passes): for y = softmax(x),
-//! dL/dx = y * (g - sum(g * y)) along the last dimension.
-
-use candle_core::{CpuStorage, CustomOp1, Layout, Shape, Tensor, D};
+//! Fused CPU kernels with analytic backward passes for the training hot spots. candle's
+//! composed versions reduce broadcast gradients with its generic strided `sum` (single
+//! threaded, over a quarter of a pretraining batch in a profile) and its fused kernels
+//! have no backward:
+//!
+//! - softmax over the last dimension: for y = softmax(x), dL/dx = y * (g - sum(g * y));
+//! - layer normalisation (Ba et al. 2016) over the last dimension, with its standard
+//!   gradient dL/dx = rstd * (g w - mean(g w) - x_hat mean(g w x_hat));
+//! - a bias added to every row, whose gradient is the column sum of the output gradient.
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Tensor, D};
 
 struct SoftmaxLastDim;
 
@@ -58,6 +62,180 @@ pub fn softmax_last_dim(x: &Tensor) -> candle_core::Result<Tensor> {
     x.contiguous()?.apply_op1(SoftmaxLastDim)
 }
 
+fn f32_slice<'a>(
+    storage: &'a CpuStorage,
+    layout: &Layout,
+    op: &str,
+) -> candle_core::Result<&'a [f32]> {
+    let v = match storage {
+        CpuStorage::F32(v) => v,
+        _ => candle_core::bail!("{op}: f32 only"),
+    };
+    let (o1, o2) = layout
+        .contiguous_offsets()
+        .ok_or_else(|| candle_core::Error::Msg(format!("{op}: input must be contiguous")))?;
+    Ok(&v[o1..o2])
+}
+
+fn host_f32(t: &Tensor) -> candle_core::Result<Vec<f32>> {
+    t.flatten_all()?.to_vec1::<f32>()
+}
+
+/// Column sums of a row-major `[rows, n]` buffer.
+fn column_sums(g: &[f32], n: usize) -> Vec<f32> {
+    let mut acc = vec![0f32; n];
+    for row in g.chunks(n) {
+        for (a, &x) in acc.iter_mut().zip(row) {
+            *a += x;
+        }
+    }
+    acc
+}
+
+struct AddBias;
+
+impl CustomOp2 for AddBias {
+    fn name(&self) -> &'static str {
+        "adanav-add-bias"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let x = f32_slice(s1, l1, "adanav add-bias")?;
+        let b = f32_slice(s2, l2, "adanav add-bias")?;
+        let n = b.len().max(1);
+        let mut out = x.to_vec();
+        for row in out.chunks_mut(n) {
+            for (o, &bb) in row.iter_mut().zip(b) {
+                *o += bb;
+            }
+        }
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        _x: &Tensor,
+        b: &Tensor,
+        _res: &Tensor,
+        grad_res: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let n = b.elem_count();
+        let gb = column_sums(&host_f32(grad_res)?, n);
+        Ok((
+            Some(grad_res.clone()),
+            Some(Tensor::from_vec(gb, b.shape(), b.device())?),
+        ))
+    }
+}
+
+/// `x + b` with `b: [n]` added to every row of `x: [.., n]` (differentiable; f32, CPU).
+pub fn add_bias(x: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+    let n = b.elem_count();
+    if x.dims().last() != Some(&n) {
+        candle_core::bail!("add_bias: bias of {n} for rows of {:?}", x.dims());
+    }
+    x.contiguous()?.apply_op2(&b.contiguous()?, AddBias)
+}
+
+struct LayerNorm {
+    eps: f32,
+}
+
+impl LayerNorm {
+    /// Per row: mean and reciprocal standard deviation.
+    fn stats(row: &[f32], eps: f32) -> (f32, f32) {
+        let n = row.len() as f32;
+        let mean = row.iter().sum::<f32>() / n;
+        let var = row.iter().map(|&x| (x - mean) * (x - mean)).sum::<f32>() / n;
+        (mean, 1.0 / (var + eps).sqrt())
+    }
+}
+
+impl CustomOp3 for LayerNorm {
+    fn name(&self) -> &'static str {
+        "adanav-layer-norm"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let x = f32_slice(s1, l1, "adanav layer-norm")?;
+        let w = f32_slice(s2, l2, "adanav layer-norm")?;
+        let b = f32_slice(s3, l3, "adanav layer-norm")?;
+        let n = w.len().max(1);
+        let mut out = vec![0f32; x.len()];
+        for (row, dst) in x.chunks(n).zip(out.chunks_mut(n)) {
+            let (mean, rstd) = Self::stats(row, self.eps);
+            for k in 0..row.len() {
+                dst[k] = (row[k] - mean) * rstd * w[k] + b[k];
+            }
+        }
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        b: &Tensor,
+        _res: &Tensor,
+        grad_res: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let xs = host_f32(x)?;
+        let ws = host_f32(w)?;
+        let gs = host_f32(grad_res)?;
+        let n = ws.len().max(1);
+        let mut gx = vec![0f32; xs.len()];
+        let mut gw = vec![0f32; n];
+        let mut gb = vec![0f32; n];
+        let mut xhat = vec![0f32; n];
+        for ((row, g), dst) in xs.chunks(n).zip(gs.chunks(n)).zip(gx.chunks_mut(n)) {
+            let (mean, rstd) = Self::stats(row, self.eps);
+            let (mut m1, mut m2) = (0f32, 0f32);
+            for k in 0..n {
+                xhat[k] = (row[k] - mean) * rstd;
+                let gwk = g[k] * ws[k];
+                m1 += gwk;
+                m2 += gwk * xhat[k];
+                gw[k] += g[k] * xhat[k];
+                gb[k] += g[k];
+            }
+            let (m1, m2) = (m1 / n as f32, m2 / n as f32);
+            for k in 0..n {
+                dst[k] = rstd * (g[k] * ws[k] - m1 - xhat[k] * m2);
+            }
+        }
+        Ok((
+            Some(Tensor::from_vec(gx, x.shape(), x.device())?),
+            Some(Tensor::from_vec(gw, w.shape(), w.device())?),
+            Some(Tensor::from_vec(gb, b.shape(), b.device())?),
+        ))
+    }
+}
+
+/// Layer normalisation of the last dimension of `x` with scale `w` and shift `b`
+/// (differentiable; f32, CPU).
+pub fn layer_norm(x: &Tensor, w: &Tensor, b: &Tensor, eps: f32) -> candle_core::Result<Tensor> {
+    let n = w.elem_count();
+    if x.dims().last() != Some(&n) || b.elem_count() != n {
+        candle_core::bail!("layer_norm: scale of {n} for rows of {:?}", x.dims());
+    }
+    x.contiguous()?
+        .apply_op3(&w.contiguous()?, &b.contiguous()?, LayerNorm { eps })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -90,5 +268,56 @@ mod tests {
             .to_scalar::<f32>()
             .unwrap();
         assert!(d < 1e-5, "gradient diff {d}");
+    }
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    }
+
+    #[test]
+    fn fused_layer_norm_and_bias_match_composed_ops_and_gradients() {
+        let dev = Device::Cpu;
+        let var = |shape: &[usize], s: f32| {
+            Var::from_tensor(&Tensor::randn(0f32, s, shape, &dev).unwrap()).unwrap()
+        };
+        let (x, w, b) = (var(&[2, 5, 8], 3.0), var(&[8], 1.0), var(&[8], 1.0));
+        let probe = Tensor::randn(0f32, 1.0, (2, 5, 8), &dev).unwrap();
+        let fused = add_bias(
+            &layer_norm(x.as_tensor(), w.as_tensor(), b.as_tensor(), 1e-5).unwrap(),
+            b.as_tensor(),
+        )
+        .unwrap();
+        let slow =
+            candle_nn::ops::layer_norm_slow(x.as_tensor(), w.as_tensor(), b.as_tensor(), 1e-5)
+                .unwrap()
+                .broadcast_add(b.as_tensor())
+                .unwrap();
+        assert!(max_diff(&fused, &slow) < 1e-5);
+        let gf = (fused * &probe)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        let gs = (slow * &probe)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        for v in [&x, &w, &b] {
+            let d = max_diff(
+                gf.get(v.as_tensor()).unwrap(),
+                gs.get(v.as_tensor()).unwrap(),
+            );
+            assert!(d < 1e-4, "gradient diff {d}");
+        }
     }
 }

@@ -8,7 +8,10 @@
 //! 2. reasoning texts of every mode, from the long frame history.
 //!
 //! Loss = CE(action tokens, inflection-weighted like VLN-CE's behaviour cloning) +
-//! `reason_loss_weight` * CE(reasoning tokens). AdamW with linear
+//! `reason_loss_weight` * CE(reasoning tokens) + `aux_vision_weight` * the frame encoder's
+//! per-patch log-depth and scene-class loss on the simulator's privileged channels
+//! ([`super::vision::FrameEncoder::aux_loss`]; the model never reads them at inference).
+//! Only the frames some example reads are rendered. AdamW with linear
 //! warm-up and cosine decay, global-norm gradient clipping. Batches are groups of whole
 //! trajectories so each rendered frame is encoded once per batch. Resumable: weights,
 //! optimizer moments and the batch counter are checkpointed; every random choice is
@@ -17,6 +20,7 @@
 //!
 //! Read top to bottom: config, data, batch building, the loop.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -36,9 +40,14 @@ use super::config::VlaConfig;
 use super::prompt::{build_prompt, history_indices, FrameRef, Memory, Task};
 use super::tokenizer::VlaTokenizer;
 use super::trajectory::{rollouts, RolloutSource, Trajectory, TrajectoryConfig};
+use super::vision::{AuxTargets, AUX_CLASSES};
 use super::vla::{Piece, Sequence};
 use crate::error::{ModelError, Result};
 use crate::sim_env::RgbFrame;
+use adanav_sim::house::{ColorName, RoomKind};
+use adanav_sim::render::semantic::Semantic;
+use adanav_sim::render::Frame;
+use adanav_sim::House;
 
 /// Optimizer state file of a pretraining run.
 pub const OPTIMIZER_FILE: &str = "optimizer.safetensors";
@@ -88,6 +97,13 @@ pub struct PretrainConfig {
     /// Probability that a kept memory text is from the example's own decision rather than
     /// an earlier one (default 0.5).
     pub memory_current_prob: f64,
+    /// Weight of the auxiliary per-patch depth and scene-class loss on the frame encoder
+    /// (privileged simulator channels, training only; 0 disables; default 0.5).
+    pub aux_vision_weight: f64,
+    /// Weight of the auxiliary action loss: at every frame in an example's context, predict
+    /// the expert's next primitive from the hidden state at the frame's last visual token
+    /// (dense action supervision; 0 disables; default 0.5).
+    pub aux_action_weight: f64,
     /// Peak learning rate (default 1.5e-3).
     pub lr: f64,
     /// Warm-up batches (default 100).
@@ -122,6 +138,8 @@ impl Default for PretrainConfig {
             memory_none_prob: 0.4,
             memory_empty_prob: 0.5,
             memory_current_prob: 0.5,
+            aux_vision_weight: 0.5,
+            aux_action_weight: 0.5,
             lr: 1.5e-3,
             warmup_batches: 100,
             min_lr_ratio: 0.05,
@@ -155,6 +173,12 @@ pub struct PretrainLog {
     pub action_loss: f64,
     /// Mean reasoning-token cross-entropy over the logged batches.
     pub reason_loss: f64,
+    /// Mean auxiliary vision loss over the logged batches (0 when off).
+    #[serde(default)]
+    pub aux_loss: f64,
+    /// Mean auxiliary frame-action loss over the logged batches (0 when off).
+    #[serde(default)]
+    pub aux_action_loss: f64,
     /// Learning rate of the last batch.
     pub lr: f64,
     /// Examples per second over the logged batches.
@@ -279,12 +303,43 @@ fn sample_memory(
     mem
 }
 
-/// Sequences, their targets and per-sequence weights.
-type Examples = (Vec<Sequence>, Vec<Vec<(usize, u32)>>, Vec<f32>);
+/// Sequences, their targets, per-sequence weights and the auxiliary frame-action targets.
+type Examples = (
+    Vec<Sequence>,
+    Vec<Vec<(usize, u32)>>,
+    Vec<f32>,
+    Vec<Vec<(usize, u32)>>,
+);
+
+/// `(position of the frame's last visual token, expert primitive id)` for every frame
+/// piece of `seq` whose pose has an expert label.
+fn frame_action_targets(
+    net: &LoadedVla,
+    seq: &Sequence,
+    labels: &[Option<adanav_sim::Action>],
+) -> Vec<(usize, u32)> {
+    let cfg = net.vla.config();
+    let mut pos = 0usize;
+    let mut out = Vec::new();
+    for piece in seq {
+        let (len, step) = match piece {
+            Piece::Text(ids) => (ids.len(), None),
+            Piece::Current { step, .. } => (cfg.current_tokens(), Some(*step)),
+            Piece::History { step, .. } => (cfg.history_tokens(), Some(*step)),
+        };
+        pos += len;
+        if let Some(a) = step.and_then(|s| labels.get(s).copied().flatten()) {
+            out.push((pos - 1, a.id() as u32));
+        }
+    }
+    out
+}
 
 /// One built batch: examples for actions and for reasoning.
 struct Batch {
     frames: Vec<RgbFrame>,
+    /// Auxiliary targets of `frames` (empty when the auxiliary loss is off).
+    aux: AuxTargets,
     act: Examples,
     reason: Examples,
 }
@@ -317,43 +372,36 @@ fn build_batch(
 ) -> Result<Batch> {
     let special = *net.tokenizer.special();
     let vcfg = net.vla.config();
-    let mut frames = Vec::new();
-    let mut act: Examples = (Vec::new(), Vec::new(), Vec::new());
-    let mut reason: Examples = (Vec::new(), Vec::new(), Vec::new());
+    // (trajectory, pose) of every frame the batch's examples read, in first-use order.
+    let mut wanted: Vec<(usize, usize)> = Vec::new();
+    let mut act: Examples = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut reason: Examples = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for &ti in members {
-        let t = &trajs[ti];
         let tt = &toks[ti];
-        let renderer = source.renderer(t.episode_index)?;
-        let base = frames.len();
-        for pose in &t.poses {
-            let mut rgb = vec![0u8; camera.pixels() * 3];
-            renderer
-                .render_rgb(pose, camera, &mut rgb)
-                .map_err(|e| ModelError::Data {
-                    episode_id: t.episode_id.clone(),
-                    problem: e.to_string(),
-                })?;
-            frames.push(RgbFrame {
-                width: camera.width,
-                height: camera.height,
-                rgb,
-            });
-        }
         let n = tt.decisions.len();
         if n == 0 {
             continue;
         }
-        let prompt_at = |j: usize, task: Task, mem: &Memory| -> Sequence {
+        // Only the frames some example reads are rendered and encoded (a trajectory has
+        // several times more poses than the examples of a batch read).
+        let mut slot_of: HashMap<usize, usize> = HashMap::new();
+        let mut frame_at = |pose: usize| -> usize {
+            *slot_of.entry(pose).or_insert_with(|| {
+                wanted.push((ti, pose));
+                wanted.len() - 1
+            })
+        };
+        let mut prompt_at = |j: usize, task: Task, mem: &Memory| -> Sequence {
             let p = tt.decisions[j].0;
             let hist: Vec<FrameRef> = history_indices(vcfg, task, p)
                 .into_iter()
                 .map(|i| FrameRef {
-                    frame: base + i,
+                    frame: frame_at(i),
                     step: i,
                 })
                 .collect();
             let cur = FrameRef {
-                frame: base + p,
+                frame: frame_at(p),
                 step: p,
             };
             build_prompt(&special, &tt.instruction, mem, &hist, cur, task)
@@ -364,6 +412,8 @@ fn build_batch(
             let mem = sample_memory(tt, j, None, cfg, rng);
             let (s, tg) = with_targets(net, prompt_at(j, Task::Act, &mem), &tt.decisions[j].1);
             let inflection = j == 0 || tt.decisions[j].1 != tt.decisions[j - 1].1;
+            act.3
+                .push(frame_action_targets(net, &s, &trajs[ti].pose_labels));
             act.0.push(s);
             act.1.push(tg);
             act.2.push(if inflection {
@@ -378,16 +428,109 @@ fn build_batch(
             let mem = sample_memory(tt, j, Some(mode), cfg, rng);
             let target = &tt.decisions[j].2[mode_slot(mode)];
             let (s, tg) = with_targets(net, prompt_at(j, Task::Reason(mode), &mem), target);
+            reason
+                .3
+                .push(frame_action_targets(net, &s, &trajs[ti].pose_labels));
             reason.0.push(s);
             reason.1.push(tg);
             reason.2.push(1.0);
         }
     }
+    let mut frames = Vec::with_capacity(wanted.len());
+    let mut aux = AuxTargets::default();
+    let with_aux = cfg.aux_vision_weight > 0.0;
+    let mut scene_of = None;
+    for (ti, pose) in wanted {
+        let t = &trajs[ti];
+        let (renderer, house) = match &scene_of {
+            Some((i, r, h)) if *i == ti => (r, h),
+            _ => {
+                let (_, r, h) = scene_of.insert((
+                    ti,
+                    source.renderer(t.episode_index)?,
+                    source.house(t.episode_index)?,
+                ));
+                (&*r, &*h)
+            }
+        };
+        let data_err = |e: adanav_sim::SimError| ModelError::Data {
+            episode_id: t.episode_id.clone(),
+            problem: e.to_string(),
+        };
+        let rgb = if with_aux {
+            let f = renderer
+                .render_full(&t.poses[pose], camera)
+                .map_err(data_err)?;
+            aux_targets(&f, house, vcfg.patch, &mut aux);
+            f.rgb
+        } else {
+            let mut rgb = vec![0u8; camera.pixels() * 3];
+            renderer
+                .render_rgb(&t.poses[pose], camera, &mut rgb)
+                .map_err(data_err)?;
+            rgb
+        };
+        frames.push(RgbFrame {
+            width: camera.width,
+            height: camera.height,
+            rgb,
+        });
+    }
     Ok(Batch {
         frames,
+        aux,
         act,
         reason,
     })
+}
+
+/// The auxiliary class of a pixel's semantic id (see [`AUX_CLASSES`]).
+fn aux_class(s: Semantic, house: &House) -> usize {
+    let room_kind = |r: usize| {
+        house
+            .rooms
+            .get(r)
+            .and_then(|room| RoomKind::ALL.iter().position(|k| *k == room.kind))
+    };
+    match s {
+        Semantic::Void | Semantic::Ceiling => 0,
+        Semantic::Door(_) => 2,
+        Semantic::Landmark(j) => house
+            .landmarks
+            .get(j)
+            .and_then(|l| ColorName::ALL.iter().position(|c| *c == l.color))
+            .map_or(0, |c| 3 + c),
+        Semantic::Floor(r) | Semantic::Wall(Some(r)) => room_kind(r).map_or(1, |k| 13 + k),
+        Semantic::Wall(None) => 1,
+    }
+}
+
+/// Appends the per-patch targets of frame `f` (cells in [`FrameEncoder::pixels`] order).
+fn aux_targets(f: &Frame, house: &House, patch: usize, out: &mut AuxTargets) {
+    let (w, h) = (f.width as usize, f.height as usize);
+    let (gw, gh) = (w / patch, h / patch);
+    let per = (patch * patch) as f32;
+    for cy in 0..gh {
+        for cx in 0..gw {
+            let mut depth = 0f32;
+            let mut classes = [0f32; AUX_CLASSES];
+            for y in cy * patch..(cy + 1) * patch {
+                for x in cx * patch..(cx + 1) * patch {
+                    let i = y * w + x;
+                    let d = f.depth[i];
+                    depth += if d.is_finite() {
+                        d.clamp(0.0, 10.0)
+                    } else {
+                        10.0
+                    }
+                    .ln_1p();
+                    classes[aux_class(Semantic::decode(f.semantic[i]), house)] += 1.0;
+                }
+            }
+            out.log_depth.push(depth / per);
+            out.classes.extend(classes.iter().map(|c| c / per));
+        }
+    }
 }
 
 /// Learning rate at batch `b` (0-based) of `total`: linear warm-up, cosine decay.
@@ -589,6 +732,7 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
 
     let mut calls_batches = 0usize;
     let (mut acc_a, mut acc_r, mut acc_n, mut acc_ex) = (0f64, 0f64, 0usize, 0usize);
+    let (mut acc_aux, mut acc_aux_act) = (0f64, 0f64);
     let mut t_log = Instant::now();
     let mut order: Vec<usize> = Vec::new();
     let mut order_epoch: Option<usize> = None;
@@ -622,27 +766,50 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
         }
         let refs: Vec<&RgbFrame> = batch.frames.iter().collect();
         let px = net.vla.vision().pixels(&refs, net.vla.device())?;
-        let ft = net.vla.vision().forward(&px)?;
-        let pad = net.tokenizer.special().pad;
-        let la = net
-            .vla
-            .loss(&batch.act.0, &batch.act.1, &batch.act.2, Some(&ft), pad)?;
-        let total_loss: Tensor;
-        let la_v = la.to_scalar::<f32>()? as f64;
-        let mut lr_v = 0f64;
-        if batch.reason.0.is_empty() {
-            total_loss = la;
+        let fmap = net.vla.vision().feature_map(&px)?;
+        let ft = net.vla.vision().tokens(&fmap)?;
+        let aux_loss = if cfg.aux_vision_weight > 0.0 {
+            Some(net.vla.vision().aux_loss(&fmap, &batch.aux)?)
         } else {
-            let lr_ = net.vla.loss(
+            None
+        };
+        let pad = net.tokenizer.special().pad;
+        let fa_on = cfg.aux_action_weight > 0.0;
+        let (la, aux_a) = net.vla.loss_with_frame_actions(
+            &batch.act.0,
+            &batch.act.1,
+            &batch.act.2,
+            Some(&ft),
+            pad,
+            fa_on.then_some(batch.act.3.as_slice()),
+        )?;
+        let la_v = la.to_scalar::<f32>()? as f64;
+        let (mut lr_v, mut aux_act_v, mut aux_v) = (0f64, 0f64, 0f64);
+        let mut terms = vec![la];
+        let mut frame_terms: Vec<Tensor> = aux_a.into_iter().collect();
+        if !batch.reason.0.is_empty() {
+            let (lr_, aux_r) = net.vla.loss_with_frame_actions(
                 &batch.reason.0,
                 &batch.reason.1,
                 &batch.reason.2,
                 Some(&ft),
                 pad,
+                fa_on.then_some(batch.reason.3.as_slice()),
             )?;
             lr_v = lr_.to_scalar::<f32>()? as f64;
-            total_loss = (la + (lr_ * cfg.reason_loss_weight)?)?;
+            terms.push((lr_ * cfg.reason_loss_weight)?);
+            frame_terms.extend(aux_r);
         }
+        if !frame_terms.is_empty() {
+            let mean = Tensor::stack(&frame_terms, 0)?.mean_all()?;
+            aux_act_v = mean.to_scalar::<f32>()? as f64;
+            terms.push((mean * cfg.aux_action_weight)?);
+        }
+        if let Some(a) = aux_loss {
+            aux_v = a.to_scalar::<f32>()? as f64;
+            terms.push((a * cfg.aux_vision_weight)?);
+        }
+        let total_loss = Tensor::stack(&terms, 0)?.sum_all()?;
         let mut grads = total_loss.backward()?;
         clip_grads(&mut grads, &vars, cfg.grad_clip)?;
         let lr_val = lr_at(cfg, b, total);
@@ -653,6 +820,8 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
         calls_batches += 1;
         acc_a += la_v;
         acc_r += lr_v;
+        acc_aux += aux_v;
+        acc_aux_act += aux_act_v;
         acc_n += 1;
         acc_ex += batch.act.0.len() + batch.reason.0.len();
         state.wall_s = wall_before + t_call.elapsed().as_secs_f64();
@@ -668,12 +837,15 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
                 epoch,
                 action_loss: acc_a / acc_n as f64,
                 reason_loss: acc_r / acc_n as f64,
+                aux_loss: acc_aux / acc_n as f64,
+                aux_action_loss: acc_aux_act / acc_n as f64,
                 lr: lr_val,
                 examples_per_s: acc_ex as f64 / t_log.elapsed().as_secs_f64().max(1e-9),
                 wall_s: state.wall_s,
             };
             append_log(&out.join(LOG_FILE), &line)?;
             (acc_a, acc_r, acc_n, acc_ex) = (0.0, 0.0, 0, 0);
+            (acc_aux, acc_aux_act) = (0.0, 0.0);
             t_log = Instant::now();
         }
         if state.batches_done % cfg.checkpoint_every.max(1) == 0 || state.batches_done == total {
@@ -716,4 +888,81 @@ fn truncate_log(path: &Path, batches_done: usize) -> Result<()> {
         body.push('\n');
     }
     adanav_sim::write_atomic(path, body.as_bytes()).map_err(|e| file_err(path, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use adanav_sim::housegen::generate_house;
+    use adanav_sim::render::Renderer;
+    use adanav_sim::Pose;
+
+    #[test]
+    fn frame_action_targets_point_at_each_labelled_frames_last_visual_token() {
+        let tok = VlaTokenizer::build(["turn left and stop", "move forward 25 cm"]).unwrap();
+        let net = init_random(&VlaConfig::tiny(), tok, 0, serde_json::Value::Null).unwrap();
+        let (h, c) = (
+            net.vla.config().history_tokens(),
+            net.vla.config().current_tokens(),
+        );
+        let seq: Sequence = vec![
+            Piece::Text(vec![1, 2, 3]),
+            Piece::History {
+                frame: 0,
+                step: 0,
+                slot: 1,
+            },
+            Piece::History {
+                frame: 1,
+                step: 1,
+                slot: 0,
+            },
+            Piece::Current { frame: 2, step: 2 },
+            Piece::Text(vec![4]),
+        ];
+        let labels = [
+            None,
+            Some(adanav_sim::Action::TurnLeft),
+            Some(adanav_sim::Action::MoveForward),
+        ];
+        let got = frame_action_targets(&net, &seq, &labels);
+        assert_eq!(got, vec![(3 + 2 * h - 1, 2), (3 + 2 * h + c - 1, 1)]);
+    }
+
+    #[test]
+    fn aux_targets_are_per_cell_distributions_matching_the_semantic_channel() {
+        let house = generate_house(7, &HouseConfig::default());
+        let renderer = Renderer::new(&house);
+        let c = house.rooms[0].rect.center();
+        let pose = Pose {
+            position: [c[0], 0.0, c[1]],
+            heading: 0.3,
+        };
+        let cam = Camera::with_size(32, 32);
+        let f = renderer.render_full(&pose, &cam).unwrap();
+        let mut t = AuxTargets::default();
+        aux_targets(&f, &house, 8, &mut t);
+        assert_eq!(t.log_depth.len(), 16);
+        assert_eq!(t.classes.len(), 16 * AUX_CLASSES);
+        for (cell, row) in t.classes.chunks(AUX_CLASSES).enumerate() {
+            let s: f32 = row.iter().sum();
+            assert!((s - 1.0).abs() < 1e-5, "cell {cell} sums to {s}");
+            assert!(t.log_depth[cell].is_finite() && t.log_depth[cell] >= 0.0);
+        }
+        // The bottom-left cell looks at the floor of the room the agent stands in.
+        let kind = RoomKind::ALL
+            .iter()
+            .position(|k| *k == house.rooms[0].kind)
+            .unwrap();
+        let bottom = &t.classes[12 * AUX_CLASSES..13 * AUX_CLASSES];
+        assert!(
+            bottom[13 + kind] > 0.5,
+            "floor class share {}",
+            bottom[13 + kind]
+        );
+        // Nearer surfaces (the floor below) are shallower than the view's far cells.
+        let top_row: f32 = t.log_depth[4..8].iter().sum();
+        let bottom_row: f32 = t.log_depth[12..16].iter().sum();
+        assert!(bottom_row < top_row, "{bottom_row} vs {top_row}");
+    }
 }

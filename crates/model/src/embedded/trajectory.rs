@@ -114,6 +114,11 @@ pub struct Trajectory {
     pub poses: Vec<Pose>,
     /// The decisions, in order.
     pub decisions: Vec<Decision>,
+    /// Per pose (same length as `poses`): the expert's next primitive there, where it is
+    /// known: at every decision pose and inside the expert's own macros (the primitive it
+    /// executed next); `None` inside perturbation macros and at the final pose of an
+    /// episode that did not stop. Dense labels for the auxiliary action loss.
+    pub pose_labels: Vec<Option<Action>>,
     /// The episode's perturbation probability.
     pub noise: f64,
     /// The agent called STOP within 3 m (geodesic) of the goal.
@@ -234,6 +239,7 @@ pub fn rollout(
 
     let mut follower = task.follower();
     let mut poses = vec![task.env.pose()];
+    let mut pose_labels: Vec<Option<Action>> = vec![None];
     let mut decisions = Vec::new();
     let mut progress = 0;
     while !task.env.is_done() && decisions.len() < cfg.max_decisions {
@@ -259,13 +265,16 @@ pub fn rollout(
         } else {
             expert.clone()
         };
+        if let (Some(l), Some(&first)) = (pose_labels.last_mut(), expert.first()) {
+            *l = Some(first);
+        }
         decisions.push(Decision {
             pose_index: poses.len() - 1,
             action_text: macro_text(&expert),
             executed_text: macro_text(&executed),
             oracle,
         });
-        for &a in &executed {
+        for (k, &a) in executed.iter().enumerate() {
             if task.env.is_done() {
                 break;
             }
@@ -273,6 +282,12 @@ pub fn rollout(
                 .step(a)
                 .map_err(|e| data_err(format!("step {a:?}: {e}")))?;
             poses.push(task.env.pose());
+            // Inside the expert's own macro its next primitive is the next one it executes.
+            pose_labels.push(if perturbed {
+                None
+            } else {
+                executed.get(k + 1).copied()
+            });
         }
         if perturbed {
             // Replan from where the perturbation left the agent (also covers collisions).
@@ -289,6 +304,7 @@ pub fn rollout(
         instruction: normalize_text(&task.episode.instruction.instruction_text),
         poses,
         decisions,
+        pose_labels,
         noise,
         success,
     })
@@ -348,6 +364,24 @@ impl RolloutSource {
         self.scenes
             .get(&ep.scene_id)
             .map(|(_, r)| r.clone())
+            .ok_or_else(|| ModelError::Data {
+                episode_id: ep.episode_id.0.clone(),
+                problem: "scene not prepared".into(),
+            })
+    }
+
+    /// The house of episode `index`'s scene (for the privileged training targets).
+    pub fn house(&self, index: usize) -> Result<Arc<House>> {
+        let ep = self.episodes.get(index).ok_or_else(|| ModelError::Data {
+            episode_id: String::new(),
+            problem: format!(
+                "episode index {index} out of range 0..{}",
+                self.episodes.len()
+            ),
+        })?;
+        self.scenes
+            .get(&ep.scene_id)
+            .map(|(h, _)| h.clone())
             .ok_or_else(|| ModelError::Data {
                 episode_id: ep.episode_id.0.clone(),
                 problem: "scene not prepared".into(),

@@ -8,10 +8,58 @@
 //! uses the fused CPU kernels. Incremental decoding with the cache computes the same
 //! values as recomputing the whole sequence (tested).
 
-use candle_core::{DType, Device, Module, Tensor};
-use candle_nn::{linear, Linear, VarBuilder};
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarBuilder;
 
 use crate::error::Result;
+
+/// A fully connected layer `y = x W^T + b` over the last dimension, computed as one 2-D
+/// product plus the fused bias op (candle's `Linear` adds the bias by broadcasting, whose
+/// gradient goes through its slow strided reduction). Variable names and initialisation are
+/// candle_nn's `linear`, so checkpoints and seeded initialisations carry over.
+#[derive(Debug, Clone)]
+pub struct Dense {
+    weight: Tensor,
+    bias: Tensor,
+}
+
+impl Dense {
+    /// A layer `in_dim -> out_dim` with variables `weight` and `bias` under `vb`.
+    pub fn new(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Dense> {
+        let weight = vb.get_with_hints(
+            (out_dim, in_dim),
+            "weight",
+            candle_nn::init::DEFAULT_KAIMING_NORMAL,
+        )?;
+        let bound = 1. / (in_dim as f64).sqrt();
+        let bias = vb.get_with_hints(
+            out_dim,
+            "bias",
+            candle_nn::Init::Uniform {
+                lo: -bound,
+                up: bound,
+            },
+        )?;
+        Ok(Dense { weight, bias })
+    }
+
+    /// Applies the layer to `x: [.., in_dim]`.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let dims = x.dims().to_vec();
+        let k = dims.last().copied().unwrap_or(0);
+        let rows = x.elem_count() / k.max(1);
+        let y = x
+            .contiguous()?
+            .reshape((rows, k))?
+            .matmul(&self.weight.t()?)?;
+        let y = super::ops::add_bias(&y, &self.bias)?;
+        let mut out = dims;
+        if let Some(last) = out.last_mut() {
+            *last = self.bias.elem_count();
+        }
+        Ok(y.reshape(out)?)
+    }
+}
 
 /// Layer normalisation with a learned scale and shift.
 #[derive(Debug, Clone)]
@@ -28,13 +76,10 @@ impl Norm {
         })
     }
 
-    /// Normalises the last dimension.
-    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        Ok(if train || !x.is_contiguous() {
-            candle_nn::ops::layer_norm_slow(x, &self.weight, &self.bias, 1e-5)?
-        } else {
-            candle_nn::ops::layer_norm(x, &self.weight, &self.bias, 1e-5)?
-        })
+    /// Normalises the last dimension (the fused op with its analytic backward; `train`
+    /// is kept for call sites that distinguish the paths).
+    pub fn forward(&self, x: &Tensor, _train: bool) -> Result<Tensor> {
+        Ok(super::ops::layer_norm(x, &self.weight, &self.bias, 1e-5)?)
     }
 }
 
@@ -75,8 +120,8 @@ impl KvCache {
 
 #[derive(Debug, Clone)]
 struct Attention {
-    qkv: Linear,
-    out: Linear,
+    qkv: Dense,
+    out: Dense,
     n_heads: usize,
 }
 
@@ -120,7 +165,7 @@ impl Attention {
             .transpose(1, 2)?
             .contiguous()?
             .reshape((b, t, d))?;
-        Ok(self.out.forward(&y)?)
+        self.out.forward(&y)
     }
 }
 
@@ -129,8 +174,8 @@ struct Block {
     ln1: Norm,
     attn: Attention,
     ln2: Norm,
-    fc: Linear,
-    proj: Linear,
+    fc: Dense,
+    proj: Dense,
 }
 
 impl Block {
@@ -187,13 +232,13 @@ impl Decoder {
             blocks.push(Block {
                 ln1: Norm::new(d, vb.pp("ln1"))?,
                 attn: Attention {
-                    qkv: linear(d, 3 * d, vb.pp("attn.qkv"))?,
-                    out: linear(d, d, vb.pp("attn.out"))?,
+                    qkv: Dense::new(d, 3 * d, vb.pp("attn.qkv"))?,
+                    out: Dense::new(d, d, vb.pp("attn.out"))?,
                     n_heads,
                 },
                 ln2: Norm::new(d, vb.pp("ln2"))?,
-                fc: linear(d, mlp_ratio * d, vb.pp("mlp.fc"))?,
-                proj: linear(mlp_ratio * d, d, vb.pp("mlp.proj"))?,
+                fc: Dense::new(d, mlp_ratio * d, vb.pp("mlp.fc"))?,
+                proj: Dense::new(mlp_ratio * d, d, vb.pp("mlp.proj"))?,
             });
         }
         Ok(Decoder {

@@ -6,8 +6,10 @@
 //! learned per-cell position embedding. (A conv stack was tried first: candle's CPU conv
 //! backward made it 5x slower to train than this matmul-only encoder.)
 
-use candle_core::{Device, Module, Tensor};
-use candle_nn::{linear, Linear, VarBuilder};
+use candle_core::{Device, Tensor};
+use candle_nn::VarBuilder;
+
+use super::transformer::Dense;
 
 use super::config::VlaConfig;
 use crate::error::{ModelError, Result};
@@ -26,13 +28,33 @@ pub struct FrameTokens {
 /// The patch encoder.
 #[derive(Debug, Clone)]
 pub struct FrameEncoder {
-    patch1: Linear,
-    patch2: Linear,
-    cur_proj: Linear,
-    hist_proj: Linear,
+    patch1: Dense,
+    patch2: Dense,
+    cur_proj: Dense,
+    hist_proj: Dense,
     cur_pos: Tensor,
     hist_pos: Tensor,
+    aux: Dense,
     cfg: VlaConfig,
+}
+
+/// Outputs of the auxiliary per-patch head: log-depth plus the [`AUX_CLASSES`] scene
+/// classes.
+pub const AUX_OUTPUTS: usize = 1 + AUX_CLASSES;
+
+/// Scene classes the auxiliary head predicts per patch: void or ceiling, a wall facing no
+/// room, a door, a landmark of each of the 10 colours, a floor or wall of each of the 8
+/// room kinds.
+pub const AUX_CLASSES: usize = 3 + 10 + 8;
+
+/// Per-patch targets of the auxiliary loss for a batch of frames, cells in the order of
+/// [`FrameEncoder::pixels`].
+#[derive(Debug, Clone, Default)]
+pub struct AuxTargets {
+    /// Mean `ln(1 + depth)` of each cell's pixels (depth capped at 10 m).
+    pub log_depth: Vec<f32>,
+    /// Fraction of each cell's pixels in each class, `cells x AUX_CLASSES`.
+    pub classes: Vec<f32>,
 }
 
 impl FrameEncoder {
@@ -42,10 +64,10 @@ impl FrameEncoder {
         let [a, c] = cfg.patch_dims;
         let d = cfg.d_model;
         Ok(FrameEncoder {
-            patch1: linear(3 * p * p, a, vb.pp("patch1"))?,
-            patch2: linear(a, c, vb.pp("patch2"))?,
-            cur_proj: linear(c, d, vb.pp("cur_proj"))?,
-            hist_proj: linear(c, d, vb.pp("hist_proj"))?,
+            patch1: Dense::new(3 * p * p, a, vb.pp("patch1"))?,
+            patch2: Dense::new(a, c, vb.pp("patch2"))?,
+            cur_proj: Dense::new(c, d, vb.pp("cur_proj"))?,
+            hist_proj: Dense::new(c, d, vb.pp("hist_proj"))?,
             cur_pos: vb.get_with_hints(
                 (cfg.current_tokens(), d),
                 "cur_pos",
@@ -62,6 +84,7 @@ impl FrameEncoder {
                     stdev: 0.02,
                 },
             )?,
+            aux: Dense::new(c, AUX_OUTPUTS, vb.pp("aux"))?,
             cfg: cfg.clone(),
         })
     }
@@ -110,21 +133,56 @@ impl FrameEncoder {
 
     /// Encodes patches (from [`FrameEncoder::pixels`]) into current and history tokens.
     pub fn forward(&self, patches: &Tensor) -> Result<FrameTokens> {
+        self.tokens(&self.feature_map(patches)?)
+    }
+
+    /// The per-patch feature map `[cells, c]` of patches.
+    pub fn feature_map(&self, patches: &Tensor) -> Result<Tensor> {
+        Ok(self
+            .patch2
+            .forward(&self.patch1.forward(patches)?.relu()?)?
+            .relu()?)
+    }
+
+    /// Auxiliary loss of a feature map (pretraining only; inference never reads depth or
+    /// semantics): squared error of the log-depth plus the cross-entropy of the scene-class
+    /// fractions, per patch. Dense supervision from the simulator's privileged channels
+    /// that teaches the encoder free space, doors, landmark colours and room kinds far
+    /// faster than the sparse action labels (the auxiliary depth task of Mirowski et al.,
+    /// "Learning to Navigate in Complex Environments", ICLR 2017).
+    pub fn aux_loss(&self, fmap: &Tensor, targets: &AuxTargets) -> Result<Tensor> {
+        let cells = fmap.dim(0)?;
+        if targets.log_depth.len() != cells || targets.classes.len() != cells * AUX_CLASSES {
+            return Err(ModelError::Tensor(format!(
+                "auxiliary targets for {} cells, feature map of {cells}",
+                targets.log_depth.len()
+            )));
+        }
+        let dev = fmap.device();
+        let out = self.aux.forward(fmap)?;
+        let depth = out.narrow(1, 0, 1)?.squeeze(1)?;
+        let logits = out.narrow(1, 1, AUX_CLASSES)?;
+        let td = Tensor::new(targets.log_depth.as_slice(), dev)?;
+        let mse = (depth - td)?.sqr()?.mean_all()?;
+        let tc = Tensor::from_vec(targets.classes.clone(), (cells, AUX_CLASSES), dev)?;
+        let logp = candle_nn::ops::log_softmax(&logits, candle_core::D::Minus1)?;
+        let ce = ((logp * tc)?.sum_all()? * (-1.0 / cells as f64))?;
+        Ok((mse + ce)?)
+    }
+
+    /// Current and history tokens of a feature map (from [`FrameEncoder::feature_map`]).
+    pub fn tokens(&self, fmap: &Tensor) -> Result<FrameTokens> {
         let (w, h) = (
             self.cfg.image_width as usize,
             self.cfg.image_height as usize,
         );
         let p = self.cfg.patch;
         let (gw, gh) = (w / p, h / p);
-        let cells = patches.dim(0)?;
+        let cells = fmap.dim(0)?;
         let n = cells / (gw * gh);
-        let fmap = self
-            .patch2
-            .forward(&self.patch1.forward(patches)?.relu()?)?
-            .relu()?;
         let c = fmap.dim(1)?;
         let fmap = fmap.reshape((n, gh, gw, c))?;
-        let tokens = |grid: usize, proj: &Linear, pos: &Tensor| -> Result<Tensor> {
+        let tokens = |grid: usize, proj: &Dense, pos: &Tensor| -> Result<Tensor> {
             let (ky, kx) = (gh / grid, gw / grid);
             // Average pooling by reshaping the cell grid into blocks.
             let pooled = fmap
@@ -133,7 +191,13 @@ impl FrameEncoder {
                 .sum(2)?
                 .affine(1.0 / (ky * kx) as f64, 0.0)?
                 .reshape((n, grid * grid, c))?;
-            Ok(proj.forward(&pooled)?.broadcast_add(pos)?)
+            // The cell position embedding is a bias over each frame's flattened tokens.
+            let t = proj.forward(&pooled)?;
+            let d = t.dim(2)?;
+            Ok(
+                super::ops::add_bias(&t.reshape((n, grid * grid * d))?, &pos.flatten_all()?)?
+                    .reshape((n, grid * grid, d))?,
+            )
         };
         Ok(FrameTokens {
             current: tokens(self.cfg.current_grid, &self.cur_proj, &self.cur_pos)?,

@@ -16,7 +16,7 @@ use candle_core::{DType, Device, IndexOp, Tensor, D};
 use candle_nn::{VarBuilder, VarMap};
 
 use super::config::VlaConfig;
-use super::transformer::{Decoder, KvCache};
+use super::transformer::{Decoder, Dense, KvCache};
 use super::vision::{FrameEncoder, FrameTokens};
 use crate::error::{ModelError, Result};
 
@@ -67,8 +67,15 @@ pub struct Vla {
     slot_emb: Tensor,
     vision: FrameEncoder,
     decoder: Decoder,
+    /// Auxiliary head: the expert's next primitive from the hidden state at a frame's last
+    /// visual token (pretraining only).
+    aux_action: Dense,
     device: Device,
 }
+
+/// Classes of the auxiliary action head: the primitive action ids (stop, forward, left,
+/// right).
+pub const AUX_ACTIONS: usize = 4;
 
 impl Vla {
     /// Builds the network over the variables of `varmap` (created, randomly initialised,
@@ -98,6 +105,7 @@ impl Vla {
                 cfg.mlp_ratio,
                 vb.pp("decoder"),
             )?,
+            aux_action: Dense::new(d, AUX_ACTIONS, vb.pp("aux_action"))?,
             device: device.clone(),
         })
     }
@@ -244,9 +252,11 @@ impl Vla {
         let x = (x + self
             .slot_emb
             .index_select(&Tensor::new(slot_idx.as_slice(), dev)?, 0)?)?;
-        let x = x.reshape((seqs.len(), t_max, d))?;
-        let pos = self.pos_emb.narrow(0, offset, t_max)?;
-        Ok(x.broadcast_add(&pos)?)
+        // Positions as a bias over each sequence's flattened rows (the broadcast add's
+        // gradient would go through candle's slow strided reduction).
+        let pos = self.pos_emb.narrow(0, offset, t_max)?.flatten_all()?;
+        let x = super::ops::add_bias(&x.reshape((seqs.len(), t_max * d))?, &pos)?;
+        Ok(x.reshape((seqs.len(), t_max, d))?)
     }
 
     /// Runs the decoder over embeddings `[B, T, d]`: hidden states `[B, T, d]`.
@@ -314,9 +324,53 @@ impl Vla {
         frames: Option<&FrameTokens>,
         pad: u32,
     ) -> Result<Tensor> {
+        Ok(self
+            .loss_with_frame_actions(seqs, targets, weights, frames, pad, None)?
+            .0)
+    }
+
+    /// [`Vla::loss`] plus, when `frame_actions` is given, the auxiliary action loss: for
+    /// sequence `b`, each `(position, action id)` of `frame_actions[b]` asks the hidden state
+    /// at a frame's last visual token to predict the expert's next primitive there (mean
+    /// cross-entropy over all such targets). Every frame in context then carries an action
+    /// label, several per sequence instead of the one action text.
+    pub fn loss_with_frame_actions(
+        &self,
+        seqs: &[Sequence],
+        targets: &[Vec<(usize, u32)>],
+        weights: &[f32],
+        frames: Option<&FrameTokens>,
+        pad: u32,
+        frame_actions: Option<&[Vec<(usize, u32)>]>,
+    ) -> Result<(Tensor, Option<Tensor>)> {
         let x = self.embed(seqs, frames, pad, 0)?;
         let (b, t, d) = x.dims3()?;
         let h = self.hidden(&x, None, true)?.reshape((b * t, d))?;
+        let aux = match frame_actions {
+            Some(fa) => {
+                let mut rows = Vec::new();
+                let mut ids = Vec::new();
+                for (bi, tg) in fa.iter().enumerate().take(b) {
+                    for &(p, id) in tg {
+                        if p < t && (id as usize) < AUX_ACTIONS {
+                            rows.push((bi * t + p) as u32);
+                            ids.push(id);
+                        }
+                    }
+                }
+                if rows.is_empty() {
+                    None
+                } else {
+                    let hr = h.index_select(&Tensor::new(rows.as_slice(), &self.device)?, 0)?;
+                    let logp =
+                        candle_nn::ops::log_softmax(&self.aux_action.forward(&hr)?, D::Minus1)?;
+                    let tgt = Tensor::new(ids.as_slice(), &self.device)?.unsqueeze(1)?;
+                    let picked = logp.gather(&tgt, 1)?;
+                    Some((picked.sum_all()? * (-1.0 / rows.len() as f64))?)
+                }
+            }
+            None => None,
+        };
         let mut rows = Vec::new();
         let mut ids = Vec::new();
         let mut w = Vec::new();
@@ -339,7 +393,10 @@ impl Vla {
         let tgt = Tensor::new(ids.as_slice(), &self.device)?.unsqueeze(1)?;
         let picked = logp.gather(&tgt, 1)?.squeeze(1)?;
         let wt = Tensor::new(w.as_slice(), &self.device)?;
-        Ok(((picked * wt)?.sum_all()? * (-1.0 / total.max(1e-9) as f64))?)
+        Ok((
+            ((picked * wt)?.sum_all()? * (-1.0 / total.max(1e-9) as f64))?,
+            aux,
+        ))
     }
 
     /// Per-row log-softmax of logits (for tests and diagnostics).
