@@ -28,8 +28,10 @@ use crate::house::House;
 pub const DEFAULT_CELL: f64 = 0.05;
 
 /// How far [`GeodesicField::distance`] looks for a reachable cell from a point off the
-/// free grid, metres (a few agent-radius margins; farther points stay at infinity).
-pub const SNAP_RADIUS: f64 = 0.3;
+/// free grid, metres; farther points stay at infinity. Collision sliding can wedge the disc
+/// into slots between an obstacle and a wall that are one grid cell wide and cut off from
+/// the marched grid (an evaluation episode ended 0.5 m from the nearest reachable cell).
+pub const SNAP_RADIUS: f64 = 1.0;
 
 /// Parent id of cells whose parent is the source point itself.
 const SOURCE: u32 = u32::MAX;
@@ -324,8 +326,8 @@ impl GeodesicField {
     /// Geodesic distance in metres from `pos` to the goal on the floor plane;
     /// `f64::INFINITY` when `pos` is not in free space or cannot reach the goal.
     ///
-    /// A point off the free grid (inside the inflated margin of an obstacle, where
-    /// collision sliding can leave the agent, or in a pocket too narrow for a grid cell) is
+    /// A point off the reachable grid (inside the inflated margin of an obstacle, where
+    /// collision sliding can leave the agent, or in a pocket the grid does not connect) is
     /// first snapped to the nearest reachable cell within [`SNAP_RADIUS`], like habitat's
     /// `snap_point` onto the navmesh: its distance is that cell's plus the straight gap.
     pub fn distance(&self, pos: [f64; 3]) -> f64 {
@@ -345,8 +347,8 @@ impl GeodesicField {
         self.snapped(p).map_or(f64::INFINITY, |(d, _)| d)
     }
 
-    /// The nearest cell with a finite distance within [`SNAP_RADIUS`] of `p`:
-    /// `(its distance + the gap to it, cell)`.
+    /// The nearest cell with a finite distance within [`SNAP_RADIUS`] of `p` that a straight
+    /// segment reaches without crossing an obstacle: `(its distance + the gap, cell)`.
     fn snapped(&self, p: [f64; 2]) -> Option<(f64, usize)> {
         let r = (SNAP_RADIUS / self.cell).ceil() as i64;
         let i0 = ((p[0] - self.origin[0]) / self.cell).floor() as i64;
@@ -361,8 +363,13 @@ impl GeodesicField {
                 if !self.dist[k].is_finite() {
                     continue;
                 }
-                let gap = dist2(p, self.center(k));
-                if gap <= SNAP_RADIUS && best.is_none_or(|b| gap < b.0) {
+                let c = self.center(k);
+                let gap = dist2(p, c);
+                // Never through a wall or an obstacle (a zero-width segment must be clear).
+                if gap <= SNAP_RADIUS
+                    && best.is_none_or(|b| gap < b.0)
+                    && self.collider.segment_free_with(p, c, 1e-6)
+                {
                     best = Some((gap, self.dist[k] as f64 + gap, k));
                 }
             }

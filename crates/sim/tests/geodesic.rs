@@ -103,6 +103,15 @@ fn geodesic_around_a_wall_is_longer_and_close_to_exact() {
         d <= upper * 1.01 && d >= upper * 0.97,
         "geodesic {d} vs polygonal {upper}"
     );
+    // A disc wedged into the divider's margin on the far side snaps to its own side: the
+    // distance still goes around the wall, never through it.
+    let wedged = [4.87, 0.0, 1.0];
+    let g = GeodesicField::new(&h, [7.0, 0.0, 1.0], r);
+    let dw = g.distance(wedged);
+    assert!(
+        dw.is_finite() && dw > euclid(wedged, [7.0, 0.0, 1.0]) + 4.0,
+        "{dw}"
+    );
     let path = f.shortest_path(p);
     let len = path_length(&path);
     assert!((len - d).abs() / d < 0.02, "path {len} vs field {d}");

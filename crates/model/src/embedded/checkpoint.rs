@@ -198,12 +198,14 @@ pub fn load_checkpoint(dir: &Path) -> Result<LoadedVla> {
                     )
                     .map_err(|e| ck_err(&weights, e))?;
                 }
-                None => return Err(ck_err(
-                    &weights,
-                    format!(
+                None => {
+                    return Err(ck_err(
+                        &weights,
+                        format!(
                         "`{name}` is missing: the file does not match config.json / tokenizer.json"
                     ),
-                )),
+                    ))
+                }
             }
         }
     }
