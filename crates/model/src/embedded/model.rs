@@ -238,12 +238,16 @@ fn sample(logits: &[f32], temperature: f64, rng: &mut ChaCha8Rng) -> u32 {
 
 /// Threads that run slots in parallel: `ADANAV_SLOT_THREADS` when set to a positive number,
 /// otherwise the machine's available parallelism.
+/// Read once per process (every model call asks).
 pub fn slot_threads() -> usize {
-    std::env::var("ADANAV_SLOT_THREADS")
-        .ok()
-        .and_then(|v| v.parse::<usize>().ok())
-        .filter(|&n| n > 0)
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+    static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *THREADS.get_or_init(|| {
+        std::env::var("ADANAV_SLOT_THREADS")
+            .ok()
+            .and_then(|v| v.parse::<usize>().ok())
+            .filter(|&n| n > 0)
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+    })
 }
 
 /// Runs `f` for each `(slot, request)` on [`slot_threads`] threads (slots are disjoint, so

@@ -21,14 +21,7 @@ impl CustomOp1 for SoftmaxLastDim {
         storage: &CpuStorage,
         layout: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let src = match storage {
-            CpuStorage::F32(v) => v,
-            _ => candle_core::bail!("adanav softmax: f32 only"),
-        };
-        let (o1, o2) = layout.contiguous_offsets().ok_or_else(|| {
-            candle_core::Error::Msg("adanav softmax: input must be contiguous".into())
-        })?;
-        let src = &src[o1..o2];
+        let src = f32_slice(storage, layout, "adanav softmax")?;
         let n = layout.shape().dims().last().copied().unwrap_or(1).max(1);
         let mut out = vec![0f32; src.len()];
         for (row, dst) in src.chunks(n).zip(out.chunks_mut(n)) {

@@ -310,12 +310,15 @@ pub fn rollout(
     })
 }
 
+/// A prepared scene: its house and renderer.
+type Scene = (Arc<House>, Arc<Renderer>);
+
 /// Episodes with their houses and renderers (built once per scene) and shared goal fields:
 /// what [`rollouts`] draws tasks from.
 #[derive(Debug)]
 pub struct RolloutSource {
     episodes: Vec<Episode>,
-    scenes: BTreeMap<String, (Arc<House>, Arc<Renderer>)>,
+    scenes: BTreeMap<String, Scene>,
     fields: GeodesicCache,
     agent: AgentConfig,
 }
@@ -352,8 +355,8 @@ impl RolloutSource {
         &self.episodes
     }
 
-    /// The renderer of episode `index`'s scene (no task is built: for re-rendering poses).
-    pub fn renderer(&self, index: usize) -> Result<Arc<Renderer>> {
+    /// Episode `index` and its scene's house and renderer.
+    fn scene(&self, index: usize) -> Result<(&Episode, &Scene)> {
         let ep = self.episodes.get(index).ok_or_else(|| ModelError::Data {
             episode_id: String::new(),
             problem: format!(
@@ -361,52 +364,36 @@ impl RolloutSource {
                 self.episodes.len()
             ),
         })?;
-        self.scenes
+        let scene = self
+            .scenes
             .get(&ep.scene_id)
-            .map(|(_, r)| r.clone())
             .ok_or_else(|| ModelError::Data {
                 episode_id: ep.episode_id.0.clone(),
                 problem: "scene not prepared".into(),
-            })
+            })?;
+        Ok((ep, scene))
+    }
+
+    /// The renderer of episode `index`'s scene (no task is built: for re-rendering poses).
+    pub fn renderer(&self, index: usize) -> Result<Arc<Renderer>> {
+        Ok(self.scene(index)?.1 .1.clone())
     }
 
     /// The house of episode `index`'s scene (for the privileged training targets).
     pub fn house(&self, index: usize) -> Result<Arc<House>> {
-        let ep = self.episodes.get(index).ok_or_else(|| ModelError::Data {
-            episode_id: String::new(),
-            problem: format!(
-                "episode index {index} out of range 0..{}",
-                self.episodes.len()
-            ),
-        })?;
-        self.scenes
-            .get(&ep.scene_id)
-            .map(|(h, _)| h.clone())
-            .ok_or_else(|| ModelError::Data {
-                episode_id: ep.episode_id.0.clone(),
-                problem: "scene not prepared".into(),
-            })
+        Ok(self.scene(index)?.1 .0.clone())
     }
 
     /// The validated task of episode `index` and its scene's renderer.
     pub fn task(&self, index: usize) -> Result<(NavTask, Arc<Renderer>)> {
-        let ep = self.episodes.get(index).ok_or_else(|| ModelError::Data {
-            episode_id: String::new(),
-            problem: format!(
-                "episode index {index} out of range 0..{}",
-                self.episodes.len()
-            ),
-        })?;
-        let data_err = |problem: String| ModelError::Data {
-            episode_id: ep.episode_id.0.clone(),
-            problem,
-        };
-        let (house, renderer) = self
-            .scenes
-            .get(&ep.scene_id)
-            .ok_or_else(|| data_err("scene not prepared".into()))?;
-        let task = NavTask::new(ep, house.clone(), self.agent, Some(&self.fields))
-            .map_err(|e| data_err(e.to_string()))?;
+        let (ep, (house, renderer)) = self.scene(index)?;
+        let task =
+            NavTask::new(ep, house.clone(), self.agent, Some(&self.fields)).map_err(|e| {
+                ModelError::Data {
+                    episode_id: ep.episode_id.0.clone(),
+                    problem: e.to_string(),
+                }
+            })?;
         Ok((task, renderer.clone()))
     }
 }

@@ -3,9 +3,9 @@
 //! sequence of input embeddings (text tokens and visual tokens), with a per-layer
 //! key/value cache for incremental decoding.
 //!
-//! Two numerically equivalent paths: `train = true` uses differentiable ops throughout
-//! (candle's fused layer-norm and last-dim softmax have no backward pass); `train = false`
-//! uses the fused CPU kernels. Incremental decoding with the cache computes the same
+//! Two numerically equivalent softmax paths: `train = true` uses [`super::ops`]'s softmax
+//! with a backward pass (candle's fused one has none); `train = false` candle's fused CPU
+//! kernel. Layer norm and biases use the `ops` kernels in both. Incremental decoding with the cache computes the same
 //! values as recomputing the whole sequence (tested).
 
 use candle_core::{DType, Device, Tensor};
@@ -76,9 +76,9 @@ impl Norm {
         })
     }
 
-    /// Normalises the last dimension (the fused op with its analytic backward; `train`
-    /// is kept for call sites that distinguish the paths).
-    pub fn forward(&self, x: &Tensor, _train: bool) -> Result<Tensor> {
+    /// Normalises the last dimension (the fused op, with its analytic backward, serves
+    /// training and inference alike).
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         Ok(super::ops::layer_norm(x, &self.weight, &self.bias, 1e-5)?)
     }
 }
@@ -188,11 +188,11 @@ impl Block {
     ) -> Result<Tensor> {
         let h = self
             .attn
-            .forward(&self.ln1.forward(x, train)?, mask, cache, train)?;
+            .forward(&self.ln1.forward(x)?, mask, cache, train)?;
         let x = (x + h)?;
         let m = self
             .proj
-            .forward(&self.fc.forward(&self.ln2.forward(&x, train)?)?.relu()?)?;
+            .forward(&self.fc.forward(&self.ln2.forward(&x)?)?.relu()?)?;
         Ok((x + m)?)
     }
 }
@@ -279,7 +279,7 @@ impl Decoder {
                 }
             }
         }
-        self.ln_f.forward(&h, train)
+        self.ln_f.forward(&h)
     }
 }
 
