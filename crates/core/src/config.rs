@@ -165,6 +165,22 @@ pub enum NoSuccessRule {
     NoCost,
 }
 
+/// The reference length `L_ref` the reasoning cost of Eq. 11 is measured from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CostReference {
+    /// The paper's `L_shortest_success` of the rollout's group (then [`NoSuccessRule`]):
+    /// only reasoning beyond the group's most frugal successful rollout costs (default).
+    /// When every rollout of a group reasons alike, nothing costs, so this gives no pressure
+    /// against reasoning a policy has converged to (measured: the full-size study's UAR block
+    /// drifted to summary at every decision).
+    #[default]
+    GroupShortestSuccess,
+    /// 0: every reasoning token counts against the window, whatever the group did (an
+    /// absolute budget of `l_window` tokens per episode under the cumulative basis).
+    Zero,
+}
+
 /// Rewards and returns (Eq. 10-12).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -179,6 +195,8 @@ pub struct RewardConfig {
     pub length_basis: LengthBasis,
     /// Reference length when no rollout succeeded (default: shortest_any).
     pub no_success: NoSuccessRule,
+    /// What `L_ref` is (default: group_shortest_success, the paper's).
+    pub reference: CostReference,
     /// Bonus added to the last step's reward on success (default: 0.0, as in the paper).
     pub success_bonus: f64,
     /// Success radius, metres: STOP with distance below it succeeds (default: 3.0).
@@ -195,6 +213,7 @@ impl Default for RewardConfig {
             l_window: 100.0,
             length_basis: LengthBasis::Cumulative,
             no_success: NoSuccessRule::ShortestAny,
+            reference: CostReference::GroupShortestSuccess,
             success_bonus: 0.0,
             success_distance: 3.0,
             advantage_eps: 1e-8,
@@ -340,6 +359,12 @@ pub struct TrainConfig {
     pub agent: AgentConfig,
     /// UAR initialisation.
     pub uar: UarConfig,
+    /// Weight of the mean entropy of pi_sel over the batch's decisions, subtracted from the
+    /// loss (an exploration bonus the paper does not use; default 0). Without it a sum of
+    /// per-decision log-probabilities times one advantage per rollout can collapse pi_sel
+    /// onto one output, after which a greedy base model's rollouts are identical and every
+    /// advantage is zero for good.
+    pub entropy_coef: f64,
 }
 
 impl Default for TrainConfig {
@@ -362,6 +387,7 @@ impl Default for TrainConfig {
             reward: RewardConfig::default(),
             agent: AgentConfig::default(),
             uar: UarConfig::default(),
+            entropy_coef: 0.0,
         }
     }
 }
@@ -395,6 +421,12 @@ impl TrainConfig {
         }
         if self.prior.sigma.is_nan() || self.prior.sigma <= 0.0 {
             return Err(CoreError::config("train.prior.sigma", "must be > 0 nats"));
+        }
+        if !(self.entropy_coef.is_finite() && self.entropy_coef >= 0.0) {
+            return Err(CoreError::config(
+                "train.entropy_coef",
+                "must be a number >= 0 (0 = no entropy bonus, the paper's loss)",
+            ));
         }
         Ok(())
     }

@@ -46,9 +46,9 @@ pub mod uar;
 pub use agent::{rollout_seed, Agent, DecisionSample, Rollout, StepDecision};
 pub use calibrate::{calibrate_tau0, Calibration};
 pub use config::{
-    AgentConfig, CalibrationConfig, CalibrationStatistic, LengthBasis, NoSuccessRule, PriorConfig,
-    RewardConfig, ScheduleConfig, ScheduleKind, Selection, TrainConfig, TriggerConfig, TriggerKind,
-    UarConfig,
+    AgentConfig, CalibrationConfig, CalibrationStatistic, CostReference, LengthBasis,
+    NoSuccessRule, PriorConfig, RewardConfig, ScheduleConfig, ScheduleKind, Selection, TrainConfig,
+    TriggerConfig, TriggerKind, UarConfig,
 };
 pub use entropy::{action_entropy, ActionEntropy, EntropyBound, TokenDistributions};
 pub use env::{EnvSource, NavEnv};

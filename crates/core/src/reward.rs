@@ -9,7 +9,8 @@
 //!   two choices open, both config: what `L_t` counts ([`LengthBasis`]: the rollout's
 //!   cumulative reasoning tokens up to t, by default, or the call at t alone), and the
 //!   reference when no rollout succeeded ([`NoSuccessRule`]: shortest among all rollouts by
-//!   default, zero, or no cost).
+//!   default, zero, or no cost). [`CostReference::Zero`] replaces the group reference by 0
+//!   (an absolute budget; not the paper's).
 //! - Return (Eq. 12): `R = sum_t beta^(t-1) (r_t - w c_rea(t))`, t counting env steps from 1,
 //!   plus the optional success bonus added to the last step's reward (discounted with it).
 //! - Group advantages: `A_g = (R_g - mean) / (std + eps)` within the G rollouts of one
@@ -17,7 +18,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{LengthBasis, NoSuccessRule, RewardConfig};
+use crate::config::{CostReference, LengthBasis, NoSuccessRule, RewardConfig};
 
 /// One env step as the reward sees it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -127,7 +128,10 @@ pub fn task_return(o: &RolloutOutcome, l_ref: Option<f64>, cfg: &RewardConfig) -
 
 /// The returns of one group of rollouts (of the same episode).
 pub fn group_returns(group: &[RolloutOutcome], cfg: &RewardConfig) -> Vec<f64> {
-    let l_ref = reference_length(group, cfg.no_success);
+    let l_ref = match cfg.reference {
+        CostReference::GroupShortestSuccess => reference_length(group, cfg.no_success),
+        CostReference::Zero => Some(0.0),
+    };
     group.iter().map(|o| task_return(o, l_ref, cfg)).collect()
 }
 
@@ -218,6 +222,27 @@ mod tests {
         assert_eq!(reference_length(&fails, NoSuccessRule::Zero), Some(0.0));
         assert_eq!(reference_length(&fails, NoSuccessRule::NoCost), None);
         let _ = a;
+    }
+
+    #[test]
+    fn a_zero_reference_charges_a_group_that_reasons_alike() {
+        let cfg = RewardConfig {
+            l_window: 10.0,
+            beta: 1.0,
+            ..RewardConfig::default()
+        };
+        let same = [
+            outcome(1.0, &[(0.0, 20)], true),
+            outcome(1.0, &[(0.0, 20)], true),
+        ];
+        // The paper's reference: both are the group's shortest success, nothing costs.
+        assert_eq!(group_returns(&same, &cfg), vec![1.0, 1.0]);
+        let zero = RewardConfig {
+            reference: CostReference::Zero,
+            ..cfg
+        };
+        // L_ref 0: 20 tokens over a 10-token window -> cost 1 each.
+        assert_eq!(group_returns(&same, &zero), vec![0.0, 0.0]);
     }
 
     #[test]

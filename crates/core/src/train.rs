@@ -6,7 +6,8 @@
 //! 2. **returns**: `R = sum_t beta^(t-1) (r_t - w c_rea(t))` per rollout (Eq. 10-12);
 //! 3. **group advantages**: returns normalised within each episode's group;
 //! 4. **loss**: `pg_loss = -(1/#rollouts) sum_g A_g sum_t ln p_final(m_t)`; the gradient
-//!    reaches W1, W2, W3, b through `(1 - lambda) pi_sel`;
+//!    reaches W1, W2, W3, b through `(1 - lambda) pi_sel`; with `entropy_coef` > 0 (not the
+//!    paper's) minus `entropy_coef` times the mean entropy of pi_sel over the decisions;
 //! 5. **step**: AdamW;
 //! 6. **log**: one JSON line per iteration, same keys every time (`train_log.jsonl`);
 //! 7. **checkpoint**: atomic, every `checkpoint_every` iterations and at the end of a call.
@@ -215,7 +216,7 @@ where
             let dev = Device::Cpu;
             let pi_sel = uar.pi_sel(&uar.batch(&b_inputs)?)?; // [n, |M|+1]
             let onehot = Tensor::from_vec(b_onehot, (n, n_out), &dev)?;
-            let pi_chosen = (pi_sel * onehot)?.sum(1)?; // [n]
+            let pi_chosen = (&pi_sel * onehot)?.sum(1)?; // [n]
             let lam = Tensor::from_vec(b_lambda, n, &dev)?;
             let prior_part = (Tensor::from_vec(b_prior, n, &dev)? * &lam)?;
             let learned_part = (pi_chosen * lam.affine(-1.0, 1.0)?)?;
@@ -223,9 +224,18 @@ where
             let weight = Tensor::from_vec(b_weight, n, &dev)?;
             let pg_loss = (log_p_final * weight)?.sum_all()?.neg()?;
             pg_loss_value = pg_loss.to_scalar::<f32>()? as f64;
+            let loss = if cfg.entropy_coef > 0.0 {
+                let h = (&pi_sel * pi_sel.maximum(1e-12f32)?.log()?)?
+                    .sum(1)?
+                    .mean_all()?
+                    .neg()?;
+                (pg_loss - (h * cfg.entropy_coef)?)?
+            } else {
+                pg_loss
+            };
 
             // ==== STEP: AdamW on W1, W2, W3, b ====
-            opt.step(Some(&pg_loss.backward()?))?;
+            opt.step(Some(&loss.backward()?))?;
         } else {
             pg_loss_value = 0.0;
             opt.step(None)?;

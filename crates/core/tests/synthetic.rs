@@ -166,3 +166,39 @@ fn training_learns_to_reason_at_high_entropy_steps() {
     assert!(ret_ada > ret_none + 0.5, "{summary}");
     assert!(ret_ada > ret_always + 0.5, "{summary}");
 }
+
+/// The entropy bonus (`entropy_coef`) alone, with G = 1 so every advantage is zero: it must
+/// spread a randomly initialised pi_sel (raising its entropy at lambda = 0), and without it
+/// nothing moves.
+#[test]
+fn the_entropy_bonus_spreads_pi_sel_and_zero_leaves_it() {
+    let mut model = MockModel::new(20);
+    let mut cfg = config();
+    cfg.iterations = 30;
+    cfg.group_size = 1;
+    cfg.lr = 0.05;
+    cfg.uar.init_std = 1.0;
+    let train_set = set("bonus", 8, 3);
+    let last_entropy = |coef: f64, model: &mut MockModel| {
+        let c = TrainConfig {
+            entropy_coef: coef,
+            ..cfg.clone()
+        };
+        let out = train(model, &train_set, &c, TrainOptions::default()).unwrap();
+        let last = out.logs.last().unwrap();
+        assert_eq!(last.lambda, 0.0);
+        last.mean_p_final_entropy
+    };
+    let without = last_entropy(0.0, &mut model);
+    let with = last_entropy(1.0, &mut model);
+    assert!(
+        with > without + 0.1 && with <= (4f64).ln() + 1e-6,
+        "entropy of pi_sel at lambda 0: {with} with the bonus, {without} without"
+    );
+    let bad = TrainConfig {
+        entropy_coef: -1.0,
+        ..cfg.clone()
+    };
+    let e = train(&mut model, &train_set, &bad, TrainOptions::default()).unwrap_err();
+    assert!(e.to_string().contains("entropy_coef"), "{e}");
+}

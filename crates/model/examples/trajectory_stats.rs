@@ -28,7 +28,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let indices: Vec<usize> = (0..source.episodes().len()).collect();
     let cfg = TrajectoryConfig::default();
     let start = std::time::Instant::now();
-    let ts = rollouts(&source, &indices, &cfg, seed, &|_| {})?;
+    let ts = rollouts(&source, &indices, &cfg, seed, None, &|_| {})?;
     let secs = start.elapsed().as_secs_f64();
 
     if let Some(t) = ts.iter().find(|t| t.noise > 0.0) {

@@ -521,3 +521,55 @@ fn checkpoints_without_the_training_heads_load_and_other_gaps_are_named() {
     let e = load_checkpoint(dir.path()).unwrap_err().to_string();
     assert!(e.contains("tok_emb") && e.contains("missing"), "{e}");
 }
+
+#[test]
+fn a_checkpoint_as_dagger_learner_drives_the_rollouts() {
+    use adanav_model::embedded::pretrain::{build_trajectories, PretrainConfig};
+    use adanav_model::embedded::trajectory::{Executor, TrajectoryConfig};
+    use adanav_sim::dataset::{generate_dataset, DatasetConfig};
+    let data = tempfile::tempdir().unwrap();
+    let dcfg = DatasetConfig {
+        train_episodes: 2,
+        val_seen_episodes: 0,
+        val_unseen_episodes: 0,
+        train_houses: 1,
+        val_unseen_houses: 0,
+        ..DatasetConfig::default()
+    };
+    generate_dataset(&dcfg, data.path(), &|_| {}).unwrap();
+    let ck = tempfile::tempdir().unwrap();
+    save_checkpoint(ck.path(), &tiny(3)).unwrap();
+    let cfg = PretrainConfig {
+        episodes: data.path().join("r2r/train/train.json.gz"),
+        policy_from: Some(ck.path().to_path_buf()),
+        trajectory: TrajectoryConfig {
+            noise_levels: vec![0.0],
+            policy_levels: vec![1.0],
+            max_decisions: 12,
+            ..TrajectoryConfig::default()
+        },
+        ..PretrainConfig::default()
+    };
+    let (_, a) = build_trajectories(&cfg, &|_| {}).unwrap();
+    let (_, b) = build_trajectories(&cfg, &|_| {}).unwrap();
+    assert_eq!(a, b, "a greedy learner gives deterministic rollouts");
+    // The untrained learner's texts rarely parse; where they do, its macro is executed.
+    for t in &a {
+        assert_eq!(t.policy_share, 1.0);
+        for d in &t.decisions {
+            if d.executor == Executor::Policy {
+                assert_ne!(d.executed_text, "stop");
+            } else {
+                assert_eq!(d.executed_text, d.action_text);
+            }
+        }
+    }
+    let missing = PretrainConfig {
+        policy_from: Some(data.path().join("no-such-checkpoint")),
+        ..cfg
+    };
+    let e = build_trajectories(&missing, &|_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("no-such-checkpoint"), "{e}");
+}

@@ -1,20 +1,25 @@
 //! Expert rollouts and oracle texts of the embedded model's training data on a tiny
 //! generated dataset: noise-0 rollouts succeed with executed == label, macro texts parse back
 //! to their primitives, oracle texts are in the tokenizer's format and track progress,
-//! perturbed rollouts go off track, and rollouts are deterministic.
+//! perturbed rollouts go off track, rollouts are deterministic, and a DAgger learner's
+//! macros are executed (labels staying the expert's) except where the stop rules overrule.
 
 use std::sync::OnceLock;
 
 use adanav_model::embedded::oracle::{episode_clauses, normalize_text};
 use adanav_model::embedded::trajectory::{
-    desired_heading, macro_text, rollout, rollouts, RolloutSource, Trajectory, TrajectoryConfig,
+    desired_heading, macro_text, rollout, rollouts, Executor, PolicyEpisode, RolloutPolicy,
+    RolloutSource, Trajectory, TrajectoryConfig,
 };
 use adanav_model::parse::{parse_action, ParserConfig};
+use adanav_model::RgbFrame;
 use adanav_sim::config::AgentConfig;
 use adanav_sim::dataset::{generate_dataset, DatasetConfig};
 use adanav_sim::env::wrap_angle;
 use adanav_sim::housegen::HouseConfig;
+use adanav_sim::render::Camera;
 use adanav_sim::Action;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 const EPISODES: usize = 4;
 
@@ -47,7 +52,7 @@ fn cfg(noise: f64) -> TrajectoryConfig {
 
 fn run(index: usize, cfg: &TrajectoryConfig, seed: u64) -> Trajectory {
     let (mut task, renderer) = source().task(index).unwrap();
-    rollout(&mut task, &renderer, cfg, index, seed).unwrap()
+    rollout(&mut task, &renderer, cfg, index, seed, None).unwrap()
 }
 
 fn well_formed(text: &str) -> bool {
@@ -193,15 +198,15 @@ fn rollouts_are_deterministic_and_in_index_order() {
     let src = source();
     let cfg = TrajectoryConfig::default();
     let indices = [2, 0, 1];
-    let a = rollouts(src, &indices, &cfg, 9, &|_| {}).unwrap();
-    let b = rollouts(src, &indices, &cfg, 9, &|_| {}).unwrap();
+    let a = rollouts(src, &indices, &cfg, 9, None, &|_| {}).unwrap();
+    let b = rollouts(src, &indices, &cfg, 9, None, &|_| {}).unwrap();
     assert_eq!(a, b);
     assert_eq!(
         a.iter().map(|t| t.episode_index).collect::<Vec<_>>(),
         indices
     );
     assert_eq!(a[1], run(0, &cfg, 9));
-    let c = rollouts(src, &indices, &cfg, 10, &|_| {}).unwrap();
+    let c = rollouts(src, &indices, &cfg, 10, None, &|_| {}).unwrap();
     assert_ne!(a, c, "another seed gives other perturbations");
 }
 
@@ -214,7 +219,7 @@ fn bad_index_and_config_are_errors_naming_the_episode() {
         noise_levels: vec![1.5],
         ..TrajectoryConfig::default()
     };
-    let e = rollout(&mut task, &renderer, &bad, 0, 0)
+    let e = rollout(&mut task, &renderer, &bad, 0, 0, None)
         .unwrap_err()
         .to_string();
     assert!(
@@ -233,4 +238,169 @@ fn bad_index_and_config_are_errors_naming_the_episode() {
     )
     .unwrap_err();
     assert!(e.to_string().contains(&task.episode.episode_id.0), "{e}");
+}
+
+/// A learner that always proposes the same macro and counts what it is shown.
+struct Fixed {
+    proposal: Vec<Action>,
+    decides: AtomicUsize,
+    observes: AtomicUsize,
+}
+
+struct FixedRun<'a>(&'a Fixed);
+
+impl PolicyEpisode for FixedRun<'_> {
+    fn observe(&mut self, frame: &RgbFrame) -> adanav_model::Result<()> {
+        assert_eq!((frame.width, frame.height), (32, 24));
+        self.0.observes.fetch_add(1, Ordering::Relaxed);
+        Ok(())
+    }
+    fn decide(&mut self, frame: &RgbFrame) -> adanav_model::Result<Vec<Action>> {
+        assert_eq!(frame.rgb.len(), 32 * 24 * 3);
+        self.0.decides.fetch_add(1, Ordering::Relaxed);
+        Ok(self.0.proposal.clone())
+    }
+}
+
+impl RolloutPolicy for Fixed {
+    fn camera(&self) -> Camera {
+        Camera::with_size(32, 24)
+    }
+    fn start(
+        &self,
+        _episode_id: &str,
+        _instruction: &str,
+        _seed: u64,
+    ) -> adanav_model::Result<Box<dyn PolicyEpisode + '_>> {
+        Ok(Box::new(FixedRun(self)))
+    }
+}
+
+fn fixed(proposal: Vec<Action>) -> Fixed {
+    Fixed {
+        proposal,
+        decides: AtomicUsize::new(0),
+        observes: AtomicUsize::new(0),
+    }
+}
+
+fn run_with(index: usize, cfg: &TrajectoryConfig, policy: &dyn RolloutPolicy) -> Trajectory {
+    let (mut task, renderer) = source().task(index).unwrap();
+    rollout(&mut task, &renderer, cfg, index, 3, Some(policy)).unwrap()
+}
+
+#[test]
+fn the_learners_macros_are_executed_and_labelled_by_the_expert() {
+    let cfg = TrajectoryConfig {
+        noise_levels: vec![0.0],
+        policy_levels: vec![1.0],
+        max_decisions: 30,
+        ..TrajectoryConfig::default()
+    };
+    let learner = fixed(vec![Action::TurnLeft; 5]);
+    let t = run_with(0, &cfg, &learner);
+    assert_eq!(t.policy_share, 1.0);
+    assert_eq!(learner.decides.load(Ordering::Relaxed), t.decisions.len());
+    let mut observed = 0;
+    for d in &t.decisions {
+        if d.action_text == "stop" {
+            // The expert's stop is executed (the episode ends at a goal pose).
+            assert_eq!(
+                (d.executor, d.executed_text.as_str()),
+                (Executor::Expert, "stop")
+            );
+        } else {
+            // A 5-turn queue is cut to one macro of at most 3.
+            assert_eq!(d.executor, Executor::Policy);
+            assert_eq!(d.executed_text, "turn left 45 degrees");
+            observed += 2;
+        }
+        let label = parse_action(&d.action_text, &ParserConfig::default());
+        assert!(
+            !label.failed,
+            "label {:?} is the expert's text",
+            d.action_text
+        );
+    }
+    // Turning in place never ends an episode: the learner ran the whole 30 decisions,
+    // seeing the two poses inside each of its macros.
+    assert_eq!(t.decisions.len(), 30);
+    assert_eq!(learner.observes.load(Ordering::Relaxed), observed);
+    assert!(t.decisions.iter().all(|d| d.action_text != "stop"));
+    assert!(!t.success);
+    // Labels are the expert's replanned macro from the learner's pose: it turns back right
+    // at least once after being spun left.
+    assert!(t
+        .decisions
+        .iter()
+        .any(|d| d.action_text.starts_with("turn right")));
+}
+
+#[test]
+fn a_learner_that_only_stops_is_overruled_everywhere() {
+    let cfg = TrajectoryConfig {
+        noise_levels: vec![0.0],
+        policy_levels: vec![1.0],
+        ..TrajectoryConfig::default()
+    };
+    let learner = fixed(vec![Action::Stop]);
+    let t = run_with(1, &cfg, &learner);
+    let expert = run(1, &cfg_without_learner(), 3);
+    assert!(t.success);
+    assert_eq!(t.poses, expert.poses);
+    assert_eq!(t.pose_labels, expert.pose_labels);
+    assert!(t.decisions.iter().all(|d| d.executor == Executor::Expert));
+    let texts = |t: &Trajectory| -> Vec<String> {
+        t.decisions.iter().map(|d| d.action_text.clone()).collect()
+    };
+    assert_eq!(texts(&t), texts(&expert));
+}
+
+fn cfg_without_learner() -> TrajectoryConfig {
+    TrajectoryConfig {
+        noise_levels: vec![0.0],
+        ..TrajectoryConfig::default()
+    }
+}
+
+#[test]
+fn a_share_without_a_learner_is_an_error_and_shares_are_deterministic() {
+    let (mut task, renderer) = source().task(0).unwrap();
+    let cfg = TrajectoryConfig {
+        policy_levels: vec![0.5],
+        ..TrajectoryConfig::default()
+    };
+    let e = rollout(&mut task, &renderer, &cfg, 0, 0, None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains(&task.episode.episode_id.0) && e.contains("policy_from"),
+        "{e}"
+    );
+    let bad = TrajectoryConfig {
+        policy_levels: vec![-0.1],
+        ..TrajectoryConfig::default()
+    };
+    let learner = fixed(vec![Action::MoveForward]);
+    let e = rollout(&mut task, &renderer, &bad, 0, 0, Some(&learner)).unwrap_err();
+    assert!(e.to_string().contains("policy_levels"), "{e}");
+    // Half the decisions by the learner: equal across runs, and some of each executor.
+    let src = source();
+    let indices = [0, 1, 2];
+    let a = rollouts(src, &indices, &cfg, 5, Some(&learner), &|_| {}).unwrap();
+    let b = rollouts(src, &indices, &cfg, 5, Some(&learner), &|_| {}).unwrap();
+    assert_eq!(a, b);
+    let by = |x: Executor| {
+        a.iter()
+            .flat_map(|t| &t.decisions)
+            .filter(|d| d.executor == x)
+            .count()
+    };
+    assert!(by(Executor::Policy) > 0 && by(Executor::Expert) > 0);
+    // Without a learner the noise draws are the ones a learner-free config always gave.
+    let plain = TrajectoryConfig::default();
+    let c = rollouts(src, &indices, &plain, 5, None, &|_| {}).unwrap();
+    for (x, y) in a.iter().zip(&c) {
+        assert_eq!(x.noise, y.noise);
+    }
 }

@@ -3,7 +3,7 @@
 //! action text or reasoning text in a mode.
 //!
 //! Data flow: [`trajectory`] rolls out the shortest-path expert with DAgger-style
-//! perturbations and labels every decision with the expert's action text and the
+//! perturbations (random macros, or a trained checkpoint's own macros) and labels every decision with the expert's action text and the
 //! [`oracle`]'s reasoning texts; pretraining teaches [`vla::Vla`] (encoder [`vision`],
 //! decoder [`transformer`], words from [`tokenizer`]) to write them; at inference the
 //! model sees only its RGB frames and its own generated texts.
@@ -23,6 +23,6 @@ pub mod vla;
 
 pub use checkpoint::{load_checkpoint, save_checkpoint, LoadedVla};
 pub use config::VlaConfig;
-pub use model::{configure_inference_threads, EmbeddedModel, GenerationConfig};
+pub use model::{configure_inference_threads, EmbeddedModel, EmbeddedPolicy, GenerationConfig};
 pub use tokenizer::VlaTokenizer;
 pub use vla::Vla;

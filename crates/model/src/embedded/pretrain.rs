@@ -37,9 +37,10 @@ use serde::{Deserialize, Serialize};
 
 use super::checkpoint::{init_random, load_checkpoint, save_checkpoint, LoadedVla, WEIGHTS_FILE};
 use super::config::VlaConfig;
+use super::model::EmbeddedPolicy;
 use super::prompt::{build_prompt, history_indices, FrameRef, Memory, Task};
 use super::tokenizer::VlaTokenizer;
-use super::trajectory::{rollouts, RolloutSource, Trajectory, TrajectoryConfig};
+use super::trajectory::{rollouts, RolloutPolicy, RolloutSource, Trajectory, TrajectoryConfig};
 use super::vision::{AuxTargets, AUX_CLASSES};
 use super::vla::{Piece, Sequence};
 use crate::error::{ModelError, Result};
@@ -70,6 +71,13 @@ pub struct PretrainConfig {
     /// initialisation (a second training phase; its architecture must equal `model`;
     /// default: none).
     pub init_from: Option<PathBuf>,
+    /// DAgger's learner: the checkpoint whose greedy macros the rollouts execute at the
+    /// `trajectory.policy_levels` share of decisions, labelled by the expert (see
+    /// [`super::trajectory`]; default: none, expert and noise only).
+    pub policy_from: Option<PathBuf>,
+    /// Always include a trajectory's STOP decision among its action samples (stops are 1 in
+    /// ~60 decisions, so uniform sampling sees one in ~5 trajectories; default false).
+    pub sample_stop: bool,
     /// Architecture.
     pub model: VlaConfig,
     /// Expert rollouts and oracle texts.
@@ -127,6 +135,8 @@ impl Default for PretrainConfig {
             episodes: PathBuf::from("data/default/r2r/train/train.json.gz"),
             max_episodes: None,
             init_from: None,
+            policy_from: None,
+            sample_stop: false,
             model: VlaConfig::default(),
             trajectory: TrajectoryConfig::default(),
             epochs: 1,
@@ -408,6 +418,14 @@ fn build_batch(
         };
         let mut order: Vec<usize> = (0..n).collect();
         order.shuffle(rng);
+        if cfg.sample_stop {
+            if let Some(k) = order
+                .iter()
+                .position(|&j| trajs[ti].decisions[j].action_text == "stop")
+            {
+                order.swap(0, k);
+            }
+        }
         for &j in order.iter().take(cfg.action_samples) {
             let mem = sample_memory(tt, j, None, cfg, rng);
             let (s, tg) = with_targets(net, prompt_at(j, Task::Act, &mem), &tt.decisions[j].1);
@@ -603,9 +621,19 @@ pub fn build_trajectories(
     let source = RolloutSource::new(episodes, AgentConfig::default(), &HouseConfig::default())?;
     let n = source.episodes().len();
     let indices: Vec<usize> = (0..n).collect();
-    let trajs = rollouts(&source, &indices, &cfg.trajectory, cfg.seed, &|done| {
-        progress(PretrainProgress::Rollouts(done, n))
-    })?;
+    let learner = match &cfg.policy_from {
+        Some(dir) => Some(EmbeddedPolicy::load(dir)?),
+        None => None,
+    };
+    let policy = learner.as_ref().map(|p| p as &dyn RolloutPolicy);
+    let trajs = rollouts(
+        &source,
+        &indices,
+        &cfg.trajectory,
+        cfg.seed,
+        policy,
+        &|done| progress(PretrainProgress::Rollouts(done, n)),
+    )?;
     Ok((source, trajs))
 }
 

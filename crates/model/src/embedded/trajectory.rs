@@ -11,9 +11,22 @@
 //! al. 2011, with the expert as the labelling policy; NaVILA/VLN-CE use the same idea with
 //! the oracle as the teacher). After a perturbation the follower replans from the new pose.
 //!
+//! DAgger proper (Ross et al. 2011, iteration i >= 1): with a [`RolloutPolicy`] (a trained
+//! checkpoint, see `EmbeddedPolicy`) and an episode's `policy_levels` share beta, a decision
+//! executes the *learner's* macro with probability beta, so the data covers the states the
+//! model itself reaches (drifted off the path, past the goal), every one labelled with the
+//! expert's macro and the oracle texts there. Random perturbations alone visit states the
+//! model rarely reaches and miss the ones it does (measured: at 74 % of the trained model's
+//! reasoning poses it was off the reference path, yet it wrote "on track" at 97 % of them).
+//! Two stop rules keep the labels useful: when the expert stops, the stop is executed (the
+//! episode ends at a true goal pose); when only the learner stops, the expert's macro is
+//! executed instead, so the premature stop is labelled and the episode goes on.
+//!
 //! Determinism: the noise level and perturbations of an episode come from a ChaCha8 stream
-//! keyed by `(seed, episode index)`; rendering, collision and the follower are pure, so the
-//! same seed and config give equal trajectories on any thread count.
+//! keyed by `(seed, episode index)`, the learner's share and its coin flips from a second
+//! stream (so configs without a learner give the trajectories they always gave); rendering,
+//! collision, the follower and the greedy learner are pure, so the same seed and config give
+//! equal trajectories on any thread count.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -37,6 +50,7 @@ use super::oracle::{
     OracleTexts, NEAR_GOAL,
 };
 use crate::error::{ModelError, Result};
+use crate::sim_env::RgbFrame;
 
 /// Most identical primitives one macro-action holds (NaVILA's 75 cm / 45 degrees).
 pub const MAX_REPEAT: usize = 3;
@@ -49,6 +63,11 @@ pub struct TrajectoryConfig {
     /// that a decision executes a random macro instead of the expert's (the label stays the
     /// expert's), fractions in [0, 1] (default: [0.0, 0.1, 0.2, 0.3]).
     pub noise_levels: Vec<f64>,
+    /// Per-episode learner shares beta, one picked uniformly per episode: the chance that a
+    /// decision not perturbed by noise executes the [`RolloutPolicy`]'s macro instead of the
+    /// expert's, fractions in [0, 1] (default: [0.0], the expert only). Anything but zeros
+    /// needs a policy (`policy_from` in the pretraining config).
+    pub policy_levels: Vec<f64>,
     /// Most decisions (macro-actions) per episode (default: 120).
     pub max_decisions: usize,
     /// Camera of the privileged oracle render (default: 64 x 64, HFOV 90 deg, 1.25 m).
@@ -61,6 +80,7 @@ impl Default for TrajectoryConfig {
     fn default() -> Self {
         TrajectoryConfig {
             noise_levels: vec![0.0, 0.1, 0.2, 0.3],
+            policy_levels: vec![0.0],
             max_decisions: 120,
             oracle_camera: Camera::with_size(64, 64),
             oracle: OracleConfig::default(),
@@ -82,10 +102,56 @@ impl TrajectoryConfig {
                 self.noise_levels
             )));
         }
+        if self.policy_levels.is_empty()
+            || self.policy_levels.iter().any(|p| !(0.0..=1.0).contains(p))
+        {
+            return Err(bad(format!(
+                "trajectory config policy_levels {:?}: give at least one share in [0, 1]",
+                self.policy_levels
+            )));
+        }
         self.oracle_camera
             .validate()
             .map_err(|e| bad(format!("trajectory config oracle_camera: {e}")))
     }
+}
+
+/// Who chose a decision's executed macro.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Executor {
+    /// The expert (the label was executed).
+    #[default]
+    Expert,
+    /// A random perturbation macro.
+    Noise,
+    /// The learner ([`RolloutPolicy`]).
+    Policy,
+}
+
+/// The learner of DAgger: a policy whose macros a rollout may execute (see the module doc).
+/// `Sync`, because episodes roll out in parallel; each episode gets its own [`PolicyEpisode`].
+pub trait RolloutPolicy: Sync {
+    /// The camera of the RGB frames it reads.
+    fn camera(&self) -> Camera;
+    /// Starts an episode (its own context; `seed` for a sampling policy).
+    fn start(
+        &self,
+        episode_id: &str,
+        instruction: &str,
+        seed: u64,
+    ) -> Result<Box<dyn PolicyEpisode + '_>>;
+}
+
+/// One episode of a [`RolloutPolicy`]. The rollout calls [`PolicyEpisode::decide`] at every
+/// decision pose and [`PolicyEpisode::observe`] at the poses inside a macro, as the agent
+/// loop calls a model's `act` and `observe`, whoever chose the macro.
+pub trait PolicyEpisode {
+    /// Sees the frame of a pose at which no decision is taken.
+    fn observe(&mut self, frame: &RgbFrame) -> Result<()>;
+    /// The macro it would execute at the pose of `frame` (1-3 identical primitives, or
+    /// `[Stop]`; empty when its output did not parse).
+    fn decide(&mut self, frame: &RgbFrame) -> Result<Vec<Action>>;
 }
 
 /// One decision of a rollout.
@@ -95,8 +161,12 @@ pub struct Decision {
     pub pose_index: usize,
     /// The expert's macro as action text (the label).
     pub action_text: String,
-    /// The macro actually executed (differs from the label when the noise fired).
+    /// The macro actually executed (differs from the label when the noise fired or the
+    /// learner acted).
     pub executed_text: String,
+    /// Who chose the executed macro.
+    #[serde(default)]
+    pub executor: Executor,
     /// The oracle's reasoning texts at the pose.
     pub oracle: OracleTexts,
 }
@@ -121,6 +191,9 @@ pub struct Trajectory {
     pub pose_labels: Vec<Option<Action>>,
     /// The episode's perturbation probability.
     pub noise: f64,
+    /// The episode's learner share beta (0 without a learner).
+    #[serde(default)]
+    pub policy_share: f64,
     /// The agent called STOP within 3 m (geodesic) of the goal.
     pub success: bool,
 }
@@ -213,16 +286,71 @@ fn random_macro(rng: &mut ChaCha8Rng) -> Vec<Action> {
     vec![a; rng.random_range(1..=MAX_REPEAT)]
 }
 
+/// The learner's frame of `pose`.
+fn policy_frame(renderer: &Renderer, camera: &Camera, pose: &Pose) -> adanav_sim::Result<RgbFrame> {
+    let mut rgb = vec![0u8; camera.pixels() * 3];
+    renderer.render_rgb(pose, camera, &mut rgb)?;
+    Ok(RgbFrame {
+        width: camera.width,
+        height: camera.height,
+        rgb,
+    })
+}
+
+/// A learner macro as the rollout may execute it: 1-3 identical primitives (a longer queue,
+/// as a non-NaVILA parser may give, is cut to its first macro); empty if unparsed.
+fn as_macro(actions: Vec<Action>) -> Vec<Action> {
+    let Some(&first) = actions.first() else {
+        return actions;
+    };
+    if first == Action::Stop {
+        return vec![Action::Stop];
+    }
+    actions
+        .into_iter()
+        .take_while(|&a| a == first)
+        .take(MAX_REPEAT)
+        .collect()
+}
+
+/// A learner with the camera it reads.
+type Learner<'a> = Option<(Box<dyn PolicyEpisode + 'a>, Camera)>;
+
+/// Shows the learner (if any) the frame of `pose`: a decision (its macro) or an observation.
+fn learner_look(
+    learner: &mut Learner<'_>,
+    renderer: &Renderer,
+    pose: &Pose,
+    decide: bool,
+    episode_id: &str,
+) -> Result<Vec<Action>> {
+    let Some((l, camera)) = learner.as_mut() else {
+        return Ok(Vec::new());
+    };
+    let frame = policy_frame(renderer, camera, pose).map_err(|e| ModelError::Data {
+        episode_id: episode_id.to_string(),
+        problem: format!("learner render at {pose:?}: {e}"),
+    })?;
+    if decide {
+        Ok(as_macro(l.decide(&frame)?))
+    } else {
+        l.observe(&frame)?;
+        Ok(Vec::new())
+    }
+}
+
 /// Roll out `task`'s episode from its start (the task is reset), labelling every decision
-/// with the expert's macro and the oracle's texts (see the module doc). `renderer` must be
-/// built from the task's house. Errors (naming the episode) for a bad config or alignment,
-/// or a render failure.
+/// with the expert's macro and the oracle's texts (see the module doc), executing the
+/// expert's, a random or `policy`'s macro. `renderer` must be built from the task's house.
+/// Errors (naming the episode) for a bad config or alignment, a config that asks for a
+/// learner without one, or a render or policy failure.
 pub fn rollout(
     task: &mut NavTask,
     renderer: &Renderer,
     cfg: &TrajectoryConfig,
     episode_index: usize,
     seed: u64,
+    policy: Option<&dyn RolloutPolicy>,
 ) -> Result<Trajectory> {
     let episode_id = task.episode.episode_id.0.clone();
     let data_err = |problem: String| ModelError::Data {
@@ -230,13 +358,31 @@ pub fn rollout(
         problem,
     };
     cfg.validate(&episode_id)?;
+    if policy.is_none() && cfg.policy_levels.iter().any(|&p| p > 0.0) {
+        return Err(data_err(format!(
+            "trajectory config policy_levels {:?} ask for a learner but none was given: set \
+             policy_from (a checkpoint directory) in the pretraining config, or policy_levels = [0.0]",
+            cfg.policy_levels
+        )));
+    }
     episode_clauses(&task.episode)?;
     task.reset()
         .map_err(|e| data_err(format!("reset failed: {e}")))?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     rng.set_stream(episode_index as u64);
     let noise = cfg.noise_levels[rng.random_range(0..cfg.noise_levels.len())];
-
+    // The learner's own stream: adding a learner leaves the noise draws as they were.
+    let mut prng = ChaCha8Rng::seed_from_u64(seed ^ 0x5851_f42d_4c95_7f2d);
+    prng.set_stream(episode_index as u64);
+    let share = cfg.policy_levels[prng.random_range(0..cfg.policy_levels.len())];
+    let instruction = normalize_text(&task.episode.instruction.instruction_text);
+    let mut learner: Learner<'_> = match policy {
+        Some(p) if share > 0.0 => {
+            let s = seed ^ (episode_index as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+            Some((p.start(&episode_id, &instruction, s)?, p.camera()))
+        }
+        _ => None,
+    };
     let mut follower = task.follower();
     let mut poses = vec![task.env.pose()];
     let mut pose_labels: Vec<Option<Action>> = vec![None];
@@ -259,11 +405,21 @@ pub fn rollout(
             progress_index: progress,
         };
         let oracle = oracle_texts(&input, &cfg.oracle);
+        // The learner decides at every decision pose (its context must see each one).
+        let proposed = learner_look(&mut learner, renderer, &pose, true, &episode_id)?;
         let perturbed = noise > 0.0 && rng.random_bool(noise);
-        let executed = if perturbed {
-            random_macro(&mut rng)
+        let use_learner = learner.is_some() && prng.random_bool(share);
+        let expert_stops = expert.first() == Some(&Action::Stop);
+        let (executed, executor) = if perturbed {
+            (random_macro(&mut rng), Executor::Noise)
+        } else if use_learner
+            && !expert_stops
+            && !proposed.is_empty()
+            && proposed[0] != Action::Stop
+        {
+            (proposed, Executor::Policy)
         } else {
-            expert.clone()
+            (expert.clone(), Executor::Expert)
         };
         if let (Some(l), Some(&first)) = (pose_labels.last_mut(), expert.first()) {
             *l = Some(first);
@@ -272,8 +428,10 @@ pub fn rollout(
             pose_index: poses.len() - 1,
             action_text: macro_text(&expert),
             executed_text: macro_text(&executed),
+            executor,
             oracle,
         });
+        let off_expert = executor != Executor::Expert;
         for (k, &a) in executed.iter().enumerate() {
             if task.env.is_done() {
                 break;
@@ -281,15 +439,19 @@ pub fn rollout(
             task.env
                 .step(a)
                 .map_err(|e| data_err(format!("step {a:?}: {e}")))?;
-            poses.push(task.env.pose());
+            let p = task.env.pose();
+            poses.push(p);
             // Inside the expert's own macro its next primitive is the next one it executes.
-            pose_labels.push(if perturbed {
+            pose_labels.push(if off_expert {
                 None
             } else {
                 executed.get(k + 1).copied()
             });
+            if k + 1 < executed.len() && !task.env.is_done() {
+                learner_look(&mut learner, renderer, &p, false, &episode_id)?;
+            }
         }
-        if perturbed {
+        if off_expert {
             // Replan from where the perturbation left the agent (also covers collisions).
             follower.notify_collision();
         } else {
@@ -301,11 +463,12 @@ pub fn rollout(
     Ok(Trajectory {
         episode_index,
         episode_id: episode_id.clone(),
-        instruction: normalize_text(&task.episode.instruction.instruction_text),
+        instruction,
         poses,
         decisions,
         pose_labels,
         noise,
+        policy_share: if learner.is_some() { share } else { 0.0 },
         success,
     })
 }
@@ -406,6 +569,7 @@ pub fn rollouts(
     indices: &[usize],
     cfg: &TrajectoryConfig,
     seed: u64,
+    policy: Option<&dyn RolloutPolicy>,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<Vec<Trajectory>> {
     let done = std::sync::atomic::AtomicUsize::new(0);
@@ -413,7 +577,7 @@ pub fn rollouts(
         .par_iter()
         .map(|&i| {
             let (mut task, renderer) = source.task(i)?;
-            let t = rollout(&mut task, &renderer, cfg, i, seed)?;
+            let t = rollout(&mut task, &renderer, cfg, i, seed, policy)?;
             progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
             Ok(t)
         })
