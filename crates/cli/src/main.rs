@@ -86,3 +86,40 @@ fn main() -> ExitCode {
         }
     }
 }
+
+#[cfg(test)]
+mod committed_configs {
+    //! Every config file under `configs/` parses into its type (a typo in a committed config
+    //! would otherwise surface only when its long run starts).
+    use std::path::PathBuf;
+
+    fn config(name: &str) -> PathBuf {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../../configs")
+            .join(name)
+    }
+
+    #[test]
+    fn study_and_pretrain_configs_parse() {
+        for name in ["demo.toml", "study.toml"] {
+            let cfg = crate::study::read_config(Some(&config(name)))
+                .unwrap_or_else(|e| panic!("{name}: {e:#}"));
+            cfg.train.validate().unwrap_or_else(|e| panic!("{name}: {e}"));
+        }
+        let study = crate::study::read_config(Some(&config("study.toml"))).unwrap();
+        assert_eq!(study.train.reward.reference, adanav::CostReference::Zero);
+        assert!(study.train.entropy_coef > 0.0);
+        for name in [
+            "pretrain.toml",
+            "pretrain-phase2.toml",
+            "pretrain-dagger.toml",
+        ] {
+            let cfg = crate::cmd::pretrain::read_config(Some(&config(name)))
+                .unwrap_or_else(|e| panic!("{name}: {e:#}"));
+            cfg.model.validate().unwrap_or_else(|e| panic!("{name}: {e}"));
+        }
+        let dagger = crate::cmd::pretrain::read_config(Some(&config("pretrain-dagger.toml")));
+        let dagger = dagger.unwrap();
+        assert!(dagger.policy_from.is_some() && dagger.sample_stop);
+    }
+}

@@ -359,8 +359,9 @@ pub struct TrainConfig {
     pub agent: AgentConfig,
     /// UAR initialisation.
     pub uar: UarConfig,
-    /// Weight of the mean entropy of pi_sel over the batch's decisions, subtracted from the
-    /// loss (an exploration bonus the paper does not use; default 0). Without it a sum of
+    /// Weight of the entropy of pi_sel, summed over each rollout's decisions and averaged over
+    /// rollouts like the policy-gradient term, subtracted from the loss (an exploration
+    /// bonus the paper does not use; default 0). Without it a sum of
     /// per-decision log-probabilities times one advantage per rollout can collapse pi_sel
     /// onto one output, after which a greedy base model's rollouts are identical and every
     /// advantage is zero for good.

@@ -7,7 +7,7 @@
 //! 3. **group advantages**: returns normalised within each episode's group;
 //! 4. **loss**: `pg_loss = -(1/#rollouts) sum_g A_g sum_t ln p_final(m_t)`; the gradient
 //!    reaches W1, W2, W3, b through `(1 - lambda) pi_sel`; with `entropy_coef` > 0 (not the
-//!    paper's) minus `entropy_coef` times the mean entropy of pi_sel over the decisions;
+//!    paper's) minus `entropy_coef (1/#rollouts) sum_g sum_t H(pi_sel)`;
 //! 5. **step**: AdamW;
 //! 6. **log**: one JSON line per iteration, same keys every time (`train_log.jsonl`);
 //! 7. **checkpoint**: atomic, every `checkpoint_every` iterations and at the end of a call.
@@ -225,10 +225,9 @@ where
             let pg_loss = (log_p_final * weight)?.sum_all()?.neg()?;
             pg_loss_value = pg_loss.to_scalar::<f32>()? as f64;
             let loss = if cfg.entropy_coef > 0.0 {
-                let h = (&pi_sel * pi_sel.maximum(1e-12f32)?.log()?)?
-                    .sum(1)?
-                    .mean_all()?
-                    .neg()?;
+                // Normalised like pg_loss: summed over decisions, averaged over rollouts.
+                let h = ((&pi_sel * pi_sel.maximum(1e-12f32)?.log()?)?.sum_all()?.neg()?
+                    / rollouts.len() as f64)?;
                 (pg_loss - (h * cfg.entropy_coef)?)?
             } else {
                 pg_loss
