@@ -104,7 +104,9 @@ mod committed_configs {
         for name in ["demo.toml", "study.toml"] {
             let cfg = crate::study::read_config(Some(&config(name)))
                 .unwrap_or_else(|e| panic!("{name}: {e:#}"));
-            cfg.train.validate().unwrap_or_else(|e| panic!("{name}: {e}"));
+            cfg.train
+                .validate()
+                .unwrap_or_else(|e| panic!("{name}: {e}"));
         }
         let study = crate::study::read_config(Some(&config("study.toml"))).unwrap();
         assert_eq!(study.train.reward.reference, adanav::CostReference::Zero);
@@ -116,7 +118,9 @@ mod committed_configs {
         ] {
             let cfg = crate::cmd::pretrain::read_config(Some(&config(name)))
                 .unwrap_or_else(|e| panic!("{name}: {e:#}"));
-            cfg.model.validate().unwrap_or_else(|e| panic!("{name}: {e}"));
+            cfg.model
+                .validate()
+                .unwrap_or_else(|e| panic!("{name}: {e}"));
         }
         let dagger = crate::cmd::pretrain::read_config(Some(&config("pretrain-dagger.toml")));
         let dagger = dagger.unwrap();

@@ -11,7 +11,7 @@ use crate::mode::ModeSetKind;
 
 /// The uncertainty prior (Eq. 8).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct PriorConfig {
     /// tau0, nats: the uncertainty threshold; normally replaced by the calibrated value
     /// (default: 1.0, a placeholder until `calibrate` has run).
@@ -48,7 +48,7 @@ impl Default for PriorConfig {
 
 /// How tau0 is calibrated.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct CalibrationConfig {
     /// Percentile in [0, 100] of the per-episode maxima of `statistic` (default: 85).
     pub percentile: f64,
@@ -109,7 +109,7 @@ pub enum ScheduleKind {
 
 /// The lambda schedule of Eq. 9 (`s` = training progress in [0, 1]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct ScheduleConfig {
     /// Curve shape (default: linear).
     pub kind: ScheduleKind,
@@ -183,7 +183,7 @@ pub enum CostReference {
 
 /// Rewards and returns (Eq. 10-12).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {
     /// Discount beta per env step (default: 0.99).
     pub beta: f64,
@@ -255,7 +255,7 @@ pub enum TriggerKind {
 
 /// The trigger policy and how it selects.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct TriggerConfig {
     /// The policy (default: ada_nav).
     pub kind: TriggerKind,
@@ -281,7 +281,7 @@ impl Default for TriggerConfig {
 
 /// The batched agent loop.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct AgentConfig {
     /// Safety cap on env steps per episode, on top of the env's own (default: 500).
     pub max_steps: u32,
@@ -307,7 +307,7 @@ impl Default for AgentConfig {
 
 /// The UAR block's initialisation.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct UarConfig {
     /// Std of the normal initialisation of all weights and the bias; 0 = zeros, which
     /// makes pi_sel uniform at the start (default: 0.0).
@@ -322,7 +322,7 @@ impl Default for UarConfig {
 
 /// Heuristic-to-RL training (Algorithm 1).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct TrainConfig {
     /// Root seed of every RNG (default: 0).
     pub seed: u64,
@@ -436,6 +436,20 @@ impl TrainConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn misspelt_keys_are_errors_naming_them() {
+        for text in [
+            r#"{"entropy_coeff": 0.1}"#,
+            r#"{"reward": {"refrence": "zero"}}"#,
+            r#"{"prior": {"sigm": 0.1}}"#,
+        ] {
+            let e = serde_json::from_str::<TrainConfig>(text)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("unknown field"), "{text}: {e}");
+        }
+    }
 
     #[test]
     fn defaults_round_trip_and_partial_files() {

@@ -226,7 +226,9 @@ where
             pg_loss_value = pg_loss.to_scalar::<f32>()? as f64;
             let loss = if cfg.entropy_coef > 0.0 {
                 // Normalised like pg_loss: summed over decisions, averaged over rollouts.
-                let h = ((&pi_sel * pi_sel.maximum(1e-12f32)?.log()?)?.sum_all()?.neg()?
+                let h = ((&pi_sel * pi_sel.maximum(1e-12f32)?.log()?)?
+                    .sum_all()?
+                    .neg()?
                     / rollouts.len() as f64)?;
                 (pg_loss - (h * cfg.entropy_coef)?)?
             } else {

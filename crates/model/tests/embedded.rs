@@ -32,6 +32,22 @@ fn tiny(seed: u64) -> adanav_model::embedded::LoadedVla {
     init_random(&VlaConfig::tiny(), tok, seed, serde_json::Value::Null).unwrap()
 }
 
+/// A generated dataset of `episodes` train episodes in one house.
+fn train_set(episodes: usize) -> tempfile::TempDir {
+    use adanav_sim::dataset::{generate_dataset, DatasetConfig};
+    let data = tempfile::tempdir().unwrap();
+    let dcfg = DatasetConfig {
+        train_episodes: episodes,
+        val_seen_episodes: 0,
+        val_unseen_episodes: 0,
+        train_houses: 1,
+        val_unseen_houses: 0,
+        ..DatasetConfig::default()
+    };
+    generate_dataset(&dcfg, data.path(), &|_| {}).unwrap();
+    data
+}
+
 fn start(id: &str) -> EpisodeStart {
     EpisodeStart {
         episode_id: id.to_string(),
@@ -277,17 +293,7 @@ fn checkpoint_round_trip_and_clear_errors() {
 #[test]
 fn pretrain_runs_resumes_exactly_and_loads() {
     use adanav_model::embedded::pretrain::{pretrain, PretrainConfig, PretrainOptions, LOG_FILE};
-    use adanav_sim::dataset::{generate_dataset, DatasetConfig};
-    let data = tempfile::tempdir().unwrap();
-    let dcfg = DatasetConfig {
-        train_episodes: 3,
-        val_seen_episodes: 0,
-        val_unseen_episodes: 0,
-        train_houses: 1,
-        val_unseen_houses: 0,
-        ..DatasetConfig::default()
-    };
-    generate_dataset(&dcfg, data.path(), &|_| {}).unwrap();
+    let data = train_set(3);
     let mut model = VlaConfig::tiny();
     model.image_width = 32;
     let cfg = PretrainConfig {
@@ -526,17 +532,7 @@ fn checkpoints_without_the_training_heads_load_and_other_gaps_are_named() {
 fn a_checkpoint_as_dagger_learner_drives_the_rollouts() {
     use adanav_model::embedded::pretrain::{build_trajectories, PretrainConfig};
     use adanav_model::embedded::trajectory::{Executor, TrajectoryConfig};
-    use adanav_sim::dataset::{generate_dataset, DatasetConfig};
-    let data = tempfile::tempdir().unwrap();
-    let dcfg = DatasetConfig {
-        train_episodes: 2,
-        val_seen_episodes: 0,
-        val_unseen_episodes: 0,
-        train_houses: 1,
-        val_unseen_houses: 0,
-        ..DatasetConfig::default()
-    };
-    generate_dataset(&dcfg, data.path(), &|_| {}).unwrap();
+    let data = train_set(2);
     let ck = tempfile::tempdir().unwrap();
     save_checkpoint(ck.path(), &tiny(3)).unwrap();
     let cfg = PretrainConfig {
