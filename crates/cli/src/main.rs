@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod cmd;
+mod lock;
 mod study;
 
 /// AdaNav: uncertainty-adaptive reasoning for vision-language navigation (VLN-CE).

@@ -149,6 +149,8 @@ pub struct Study {
     /// Wall time per stage, seconds (reported).
     pub timings: Vec<(String, f64)>,
     started: Instant,
+    /// Held while the study runs: no second process writes the directory.
+    _lock: crate::lock::DirLock,
 }
 
 /// The file of `split` in the dataset (`r2r` or `rxr` style).
@@ -185,6 +187,7 @@ fn bar(len: u64, prefix: &str) -> indicatif::ProgressBar {
 impl Study {
     /// Opens (or, with `resume`, reopens) the study in `dir` and loads the model.
     pub fn open(dir: &Path, cfg: StudyConfig, resume: bool) -> anyhow::Result<Study> {
+        let lock = crate::lock::DirLock::acquire(dir)?;
         let cfg_path = dir.join("study.json");
         if cfg_path.exists() {
             if !resume {
@@ -218,6 +221,7 @@ impl Study {
             model,
             timings: Vec::new(),
             started: Instant::now(),
+            _lock: lock,
         })
     }
 

@@ -118,6 +118,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.data.display()
         );
     }
+    // One process per output directory (its records and checkpoints would mix).
+    let _lock = crate::lock::DirLock::acquire(&args.out)?;
     let mut modes = modes_kind(args.modes);
     let (reasoning, policy) = match args.reasoning.as_str() {
         "prior" | "learned" | "adanav" => {

@@ -55,6 +55,8 @@ pub fn read_config(path: Option<&PathBuf>) -> anyhow::Result<PretrainConfig> {
 
 /// Run the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    // One process per output directory (its records and checkpoints would mix).
+    let _lock = crate::lock::DirLock::acquire(&args.out)?;
     let mut cfg = read_config(args.config.as_ref())?;
     if let Some(e) = &args.episodes {
         cfg.episodes = e.clone();

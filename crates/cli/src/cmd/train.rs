@@ -59,6 +59,8 @@ pub struct Args {
 
 /// Run the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    // One process per output directory (its records and checkpoints would mix).
+    let _lock = crate::lock::DirLock::acquire(&args.out)?;
     let mut cfg: TrainConfig = match &args.config {
         Some(p) => {
             let text =
