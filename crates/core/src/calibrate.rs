@@ -108,6 +108,18 @@ pub fn calibrate_tau0(
     percentile: f64,
     statistic: CalibrationStatistic,
 ) -> Result<Calibration> {
+    // An episode counted twice (records of two runs mixed) would shift the percentile.
+    let mut seen = std::collections::BTreeSet::new();
+    if let Some(r) = records.iter().find(|r| !seen.insert(r.episode_id.as_str())) {
+        return Err(CoreError::Calibration {
+            problem: format!(
+                "episode {} appears more than once among the {} records: the records of two \
+                 runs were mixed; rerun the calibration episodes into an empty directory",
+                r.episode_id,
+                records.len()
+            ),
+        });
+    }
     let per_episode = match statistic {
         CalibrationStatistic::HScore => episode_max_h_score,
         CalibrationStatistic::StepEntropy => episode_max_entropy,
@@ -162,7 +174,10 @@ mod tests {
     }
 
     fn record(entropies: &[f64]) -> EpisodeRecord {
+        static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let id = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         EpisodeRecord {
+            episode_id: format!("ep{id}"),
             steps: entropies
                 .iter()
                 .map(|&h| StepRecord {
@@ -190,6 +205,13 @@ mod tests {
         c.save(&p).unwrap();
         assert_eq!(Calibration::load(&p).unwrap(), c);
         assert!(calibrate_tau0(&[record(&[])], 85.0, CalibrationStatistic::HScore).is_err());
+        // The same episode twice (two runs' records mixed) is refused, naming it.
+        let twice = vec![recs[0].clone(), recs[1].clone(), recs[0].clone()];
+        let e = calibrate_tau0(&twice, 50.0, CalibrationStatistic::HScore).unwrap_err();
+        assert!(
+            e.to_string().contains(&recs[0].episode_id) && e.to_string().contains("more than once"),
+            "{e}"
+        );
     }
 
     #[test]
