@@ -109,6 +109,8 @@ fn demo_pipeline_writes_a_complete_report_and_resumes() {
         "plots/hard_share.png",
         "calibration/p85_calibration.json",
         "train/main/checkpoint.json",
+        // w/o HP is its own arm, trained without the prior.
+        "train/rl_only/checkpoint.json",
     ] {
         assert!(report.join(f).is_file(), "{f} missing");
     }

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 
-use adanav::{CalibrationStatistic, PriorConfig, TriggerKind};
+use adanav::{CalibrationStatistic, PriorConfig, TrainConfig, TriggerKind};
 use adanav_eval::EpisodeRecord;
 use adanav_model::eval::Reasoning;
 use adanav_report::{
@@ -122,11 +122,19 @@ pub fn run_main(study: &mut Study) -> anyhow::Result<MainRun> {
         Reasoning::None,
         Some(prior),
     )?);
-    let learned = study.policy(&train_dir, TriggerKind::LearnedOnly)?;
+    // "w/o HP" is its own training arm: RL without the heuristic prior (lambda = 0 while
+    // training, as the paper's ablation). Evaluating the main arm at lambda = 0 instead would
+    // repeat AdaNav whenever the schedule anneals to 0.
+    let rl_cfg = TrainConfig {
+        trigger: TriggerKind::LearnedOnly,
+        ..tcfg.clone()
+    };
+    let rl_dir = study.train_arm("rl_only", &rl_cfg)?;
+    let learned = study.policy(&rl_dir, TriggerKind::LearnedOnly)?;
     v.push(evaluated(
         study,
         "w/o HP",
-        "learned UAR block only (lambda = 0)",
+        "UAR block trained and used without the prior (lambda = 0 throughout)",
         Reasoning::None,
         Some(learned),
     )?);
