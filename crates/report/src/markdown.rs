@@ -64,7 +64,7 @@ pub fn render_md(report: &StudyReport) -> String {
         let _ = writeln!(s, "## {}\n", t.title);
         let _ = writeln!(s, "{} {}\n", t.caption.trim(), episode_counts(&t.rows));
         s.push_str(
-            "| Variant | NE↓ | OS↑ | SR↑ | SPL↑ | nDTW↑ | calls/ep | reasoning tok/ep | steps/ep | wall ms/ep |\n",
+            "| Variant | NE↓ | OS↑ | SR↑ | SPL↑ | nDTW↑ | calls/ep | reasoning tok/ep | decisions/ep | wall ms/ep |\n",
         );
         s.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
         for r in &t.rows {
