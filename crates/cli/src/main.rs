@@ -123,8 +123,8 @@ mod committed_configs {
                 .validate()
                 .unwrap_or_else(|e| panic!("{name}: {e}"));
         }
-        let dagger = crate::cmd::pretrain::read_config(Some(&config("pretrain-dagger.toml")));
-        let dagger = dagger.unwrap();
+        let dagger =
+            crate::cmd::pretrain::read_config(Some(&config("pretrain-dagger.toml"))).unwrap();
         assert!(dagger.policy_from.is_some() && dagger.sample_stop);
     }
 }

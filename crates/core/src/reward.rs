@@ -86,6 +86,15 @@ pub fn reference_length(group: &[RolloutOutcome], rule: NoSuccessRule) -> Option
     }
 }
 
+/// `L_ref` of a group under `cfg`: [`reference_length`] for the paper's reference, 0 for
+/// [`CostReference::Zero`]; `None` when the group pays no cost.
+pub fn group_reference(group: &[RolloutOutcome], cfg: &RewardConfig) -> Option<f64> {
+    match cfg.reference {
+        CostReference::GroupShortestSuccess => reference_length(group, cfg.no_success),
+        CostReference::Zero => Some(0.0),
+    }
+}
+
 /// The reasoning cost c_rea(t) of every env step of a rollout against `l_ref`.
 pub fn step_costs(o: &RolloutOutcome, l_ref: Option<f64>, cfg: &RewardConfig) -> Vec<f64> {
     let Some(l_ref) = l_ref else {
@@ -128,10 +137,7 @@ pub fn task_return(o: &RolloutOutcome, l_ref: Option<f64>, cfg: &RewardConfig) -
 
 /// The returns of one group of rollouts (of the same episode).
 pub fn group_returns(group: &[RolloutOutcome], cfg: &RewardConfig) -> Vec<f64> {
-    let l_ref = match cfg.reference {
-        CostReference::GroupShortestSuccess => reference_length(group, cfg.no_success),
-        CostReference::Zero => Some(0.0),
-    };
+    let l_ref = group_reference(group, cfg);
     group.iter().map(|o| task_return(o, l_ref, cfg)).collect()
 }
 

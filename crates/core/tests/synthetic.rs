@@ -7,7 +7,7 @@
 mod common;
 
 use adanav::calibrate::calibrate_tau0;
-use adanav::reward::{reference_length, task_return};
+use adanav::reward::{group_reference, task_return};
 use adanav::schedule::lambda_final;
 use adanav::CalibrationStatistic;
 use adanav::{
@@ -125,7 +125,7 @@ fn training_learns_to_reason_at_high_entropy_steps() {
         let slice = |rs: &[Rollout]| rs[ep * per_ep..(ep + 1) * per_ep].to_vec();
         let groups = [slice(&r_none), slice(&r_always), slice(&r_ada)];
         let pooled: Vec<_> = groups.iter().flatten().map(|r| r.outcome.clone()).collect();
-        let l_ref = reference_length(&pooled, cfg.reward.no_success);
+        let l_ref = group_reference(&pooled, &cfg.reward);
         for (k, g) in groups.iter().enumerate() {
             for r in g {
                 means[k] += task_return(&r.outcome, l_ref, &cfg.reward);

@@ -33,6 +33,21 @@ pub struct RgbFrame {
 }
 
 impl RgbFrame {
+    /// The RGB view of `camera` at `pose` (the only channel a model reads).
+    pub fn render(
+        renderer: &Renderer,
+        pose: &Pose,
+        camera: &Camera,
+    ) -> adanav_sim::Result<RgbFrame> {
+        let mut rgb = vec![0u8; camera.pixels() * 3];
+        renderer.render_rgb(pose, camera, &mut rgb)?;
+        Ok(RgbFrame {
+            width: camera.width,
+            height: camera.height,
+            rgb,
+        })
+    }
+
     /// An all-black frame (NaVILA's history padding).
     pub fn black(width: u32, height: u32) -> RgbFrame {
         RgbFrame {
@@ -87,15 +102,8 @@ impl SimEnv {
     }
 
     fn render(&self) -> adanav::Result<RgbFrame> {
-        let mut rgb = vec![0u8; self.camera.pixels() * 3];
-        self.renderer
-            .render_rgb(&self.task.env.pose(), &self.camera, &mut rgb)
-            .map_err(|e| env_err(&self.episode_id, e))?;
-        Ok(RgbFrame {
-            width: self.camera.width,
-            height: self.camera.height,
-            rgb,
-        })
+        RgbFrame::render(&self.renderer, &self.task.env.pose(), &self.camera)
+            .map_err(|e| env_err(&self.episode_id, e))
     }
 }
 

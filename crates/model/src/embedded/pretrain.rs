@@ -475,23 +475,18 @@ fn build_batch(
             episode_id: t.episode_id.clone(),
             problem: e.to_string(),
         };
-        let rgb = if with_aux {
+        frames.push(if with_aux {
             let f = renderer
                 .render_full(&t.poses[pose], camera)
                 .map_err(data_err)?;
             aux_targets(&f, house, vcfg.patch, &mut aux);
-            f.rgb
+            RgbFrame {
+                width: camera.width,
+                height: camera.height,
+                rgb: f.rgb,
+            }
         } else {
-            let mut rgb = vec![0u8; camera.pixels() * 3];
-            renderer
-                .render_rgb(&t.poses[pose], camera, &mut rgb)
-                .map_err(data_err)?;
-            rgb
-        };
-        frames.push(RgbFrame {
-            width: camera.width,
-            height: camera.height,
-            rgb,
+            RgbFrame::render(renderer, &t.poses[pose], camera).map_err(data_err)?
         });
     }
     Ok(Batch {

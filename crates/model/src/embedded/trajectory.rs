@@ -286,17 +286,6 @@ fn random_macro(rng: &mut ChaCha8Rng) -> Vec<Action> {
     vec![a; rng.random_range(1..=MAX_REPEAT)]
 }
 
-/// The learner's frame of `pose`.
-fn policy_frame(renderer: &Renderer, camera: &Camera, pose: &Pose) -> adanav_sim::Result<RgbFrame> {
-    let mut rgb = vec![0u8; camera.pixels() * 3];
-    renderer.render_rgb(pose, camera, &mut rgb)?;
-    Ok(RgbFrame {
-        width: camera.width,
-        height: camera.height,
-        rgb,
-    })
-}
-
 /// A learner macro as the rollout may execute it: 1-3 identical primitives (a longer queue,
 /// as a non-NaVILA parser may give, is cut to its first macro); empty if unparsed.
 fn as_macro(actions: Vec<Action>) -> Vec<Action> {
@@ -313,30 +302,17 @@ fn as_macro(actions: Vec<Action>) -> Vec<Action> {
         .collect()
 }
 
-/// A learner with the camera it reads.
-type Learner<'a> = Option<(Box<dyn PolicyEpisode + 'a>, Camera)>;
-
-/// Shows the learner (if any) the frame of `pose`: a decision (its macro) or an observation.
-fn learner_look(
-    learner: &mut Learner<'_>,
+/// The learner's frame of `pose` (an error names the episode).
+fn learner_frame(
     renderer: &Renderer,
+    camera: &Camera,
     pose: &Pose,
-    decide: bool,
     episode_id: &str,
-) -> Result<Vec<Action>> {
-    let Some((l, camera)) = learner.as_mut() else {
-        return Ok(Vec::new());
-    };
-    let frame = policy_frame(renderer, camera, pose).map_err(|e| ModelError::Data {
+) -> Result<RgbFrame> {
+    RgbFrame::render(renderer, pose, camera).map_err(|e| ModelError::Data {
         episode_id: episode_id.to_string(),
         problem: format!("learner render at {pose:?}: {e}"),
-    })?;
-    if decide {
-        Ok(as_macro(l.decide(&frame)?))
-    } else {
-        l.observe(&frame)?;
-        Ok(Vec::new())
-    }
+    })
 }
 
 /// Roll out `task`'s episode from its start (the task is reset), labelling every decision
@@ -376,7 +352,7 @@ pub fn rollout(
     prng.set_stream(episode_index as u64);
     let share = cfg.policy_levels[prng.random_range(0..cfg.policy_levels.len())];
     let instruction = normalize_text(&task.episode.instruction.instruction_text);
-    let mut learner: Learner<'_> = match policy {
+    let mut learner = match policy {
         Some(p) if share > 0.0 => {
             let s = seed ^ (episode_index as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15);
             Some((p.start(&episode_id, &instruction, s)?, p.camera()))
@@ -406,7 +382,12 @@ pub fn rollout(
         };
         let oracle = oracle_texts(&input, &cfg.oracle);
         // The learner decides at every decision pose (its context must see each one).
-        let proposed = learner_look(&mut learner, renderer, &pose, true, &episode_id)?;
+        let proposed = match learner.as_mut() {
+            Some((l, camera)) => {
+                as_macro(l.decide(&learner_frame(renderer, camera, &pose, &episode_id)?)?)
+            }
+            None => Vec::new(),
+        };
         let perturbed = noise > 0.0 && rng.random_bool(noise);
         let use_learner = learner.is_some() && prng.random_bool(share);
         let expert_stops = expert.first() == Some(&Action::Stop);
@@ -447,8 +428,10 @@ pub fn rollout(
             } else {
                 executed.get(k + 1).copied()
             });
-            if k + 1 < executed.len() && !task.env.is_done() {
-                learner_look(&mut learner, renderer, &p, false, &episode_id)?;
+            if let Some((l, camera)) = learner.as_mut() {
+                if k + 1 < executed.len() && !task.env.is_done() {
+                    l.observe(&learner_frame(renderer, camera, &p, &episode_id)?)?;
+                }
             }
         }
         if off_expert {
