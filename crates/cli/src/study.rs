@@ -295,6 +295,10 @@ impl Study {
             parse_fallback: ParserConfig::default().fallback.action(),
             sim: self.sim_config(),
             policy,
+            model_id: self
+                .model
+                .identity()
+                .context("digesting the model's weights")?,
         };
         let summary = run_eval(&mut self.model, &opts, |line| {
             if let Some(done) = line.split('/').next().and_then(|n| n.parse::<u64>().ok()) {

@@ -107,6 +107,109 @@ pub struct EvalOptions {
     /// A lambda-based trigger (prior only, learned only, AdaNav) that replaces `reasoning`
     /// when given.
     pub policy: Option<LearnedPolicy>,
+    /// What the model is (e.g. [`crate::embedded::EmbeddedModel::identity`],
+    /// [`crate::OpenAiConfig::identity`]): part of the run identity in `run.json`.
+    pub model_id: serde_json::Value,
+}
+
+/// File in the output directory naming what produced its records.
+pub const RUN_FILE: &str = "run.json";
+
+/// What produced a run's records: the model, the trigger (with the UAR block's weights
+/// digest), the modes, seed, fallback, simulator settings and episodes file. Written to
+/// [`RUN_FILE`] when a run starts and compared on `--resume`, so records of one model or
+/// trigger are never continued, or scored, with another's. `limit` and `batch` are not
+/// part of it: a run may be extended or continued with another batch size.
+pub fn run_identity(opts: &EvalOptions) -> Result<serde_json::Value, EvalRunError> {
+    let policy = match &opts.policy {
+        None => serde_json::Value::Null,
+        Some(p) => {
+            let uar = match &p.uar {
+                None => None,
+                Some(u) => Some(
+                    crate::digest::tensors_digest(&u.tensors())
+                        .map_err(|e| file_err(&opts.out, format!("UAR digest: {e}")))?,
+                ),
+            };
+            serde_json::json!({
+                "kind": format!("{:?}", p.kind),
+                "lambda": p.lambda,
+                "prior": format!("{:?}", p.prior),
+                "uar": uar,
+            })
+        }
+    };
+    // The file's content, not its spelling: a resumed run may name it by another path.
+    let episodes = std::fs::read(&opts.episodes)
+        .map(|b| {
+            let mut d = crate::digest::Digest::default();
+            d.update(&b);
+            d.hex()
+        })
+        .map_err(|e| file_err(&opts.episodes, e))?;
+    Ok(serde_json::json!({
+        "model": opts.model_id,
+        "episodes_digest": episodes,
+        "reasoning": format!("{:?}", opts.reasoning),
+        "modes": format!("{:?}", opts.modes),
+        "seed": opts.seed,
+        "parse_fallback": format!("{:?}", opts.parse_fallback),
+        "sim": format!("{:?}", opts.sim),
+        "policy": policy,
+    }))
+}
+
+/// Checks `dir`'s [`RUN_FILE`] against `identity` before records are added, or writes it
+/// when the run is new. Errors name the fields that differ.
+fn check_run_identity(
+    dir: &Path,
+    identity: &serde_json::Value,
+    have_records: bool,
+    mut progress: impl FnMut(&str),
+) -> Result<(), EvalRunError> {
+    let path = dir.join(RUN_FILE);
+    if have_records {
+        match std::fs::read_to_string(&path) {
+            Ok(text) => {
+                let old: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
+                    file_err(
+                        &path,
+                        format!("unreadable ({e}): delete it to resume anyway"),
+                    )
+                })?;
+                if &old != identity {
+                    let keys: Vec<String> = match (old.as_object(), identity.as_object()) {
+                        (Some(a), Some(b)) => b
+                            .iter()
+                            .filter(|(k, v)| a.get(*k) != Some(*v))
+                            .map(|(k, _)| k.clone())
+                            .chain(a.keys().filter(|k| !b.contains_key(*k)).cloned())
+                            .collect(),
+                        _ => vec!["(whole file)".to_string()],
+                    };
+                    return Err(file_err(
+                        &path,
+                        format!(
+                            "the records here were produced by another run ({} differ{}):                              choose another --out, or delete the directory to start over",
+                            keys.join(", "),
+                            if keys.len() == 1 { "s" } else { "" }
+                        ),
+                    ));
+                }
+                return Ok(());
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                // Records from before run identities were written: resume unchecked.
+                progress(&format!(
+                    "{} is missing (records from an older version): resuming unchecked",
+                    path.display()
+                ));
+            }
+            Err(e) => return Err(file_err(&path, e)),
+        }
+    }
+    let json = serde_json::to_string_pretty(identity).map_err(|e| file_err(&path, e))?;
+    adanav_sim::write_atomic(&path, json.as_bytes()).map_err(|e| file_err(&path, e))
 }
 
 /// Errors of an evaluation run.
@@ -398,6 +501,12 @@ pub fn run_eval<M: NavModel<Obs = RgbFrame>>(
             format!("already holds {} records; pass --resume to continue that run, or choose another --out", existing.len()),
         ));
     }
+    check_run_identity(
+        &opts.out,
+        &run_identity(opts)?,
+        !existing.is_empty(),
+        &mut progress,
+    )?;
     let done: HashSet<String> = existing.iter().map(|r| r.episode_id.clone()).collect();
     let todo: Vec<_> = selected
         .iter()

@@ -9,6 +9,7 @@
 //! - [`eval`]: the evaluation run behind `adanav eval` (records.jsonl, resume, scoring).
 #![deny(missing_docs)]
 
+pub mod digest;
 pub mod embedded;
 pub mod error;
 pub mod eval;

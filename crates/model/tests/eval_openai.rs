@@ -22,7 +22,7 @@ fn eval_runs_scores_and_resumes() {
     let dcfg = DatasetConfig {
         train_episodes: 0,
         val_seen_episodes: 0,
-        val_unseen_episodes: 3,
+        val_unseen_episodes: 4,
         train_houses: 0,
         val_unseen_houses: 1,
         ..DatasetConfig::default()
@@ -90,6 +90,7 @@ fn eval_runs_scores_and_resumes() {
         parse_fallback: Action::TurnLeft,
         sim: SimEnvConfig::default(),
         policy: None,
+        model_id: cfg.identity(),
     };
     let mut model = OpenAiModel::new(cfg.clone()).unwrap();
     let s = run_eval(&mut model, &opts, |_| {}).unwrap();
@@ -129,4 +130,39 @@ fn eval_runs_scores_and_resumes() {
     assert_eq!((s2.ran, s2.skipped), (0, 3));
     assert_eq!(model.stats().requests, 0);
     assert_eq!(read_records(&out.join("records.jsonl")).unwrap().len(), 3);
+
+    // Resuming with another trigger or another served model is refused, naming what
+    // differs; the records stay as they were.
+    let other_trigger = EvalOptions {
+        reasoning: Reasoning::Always,
+        ..resumed.clone()
+    };
+    let err = run_eval(&mut model, &other_trigger, |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("run.json") && err.contains("reasoning"),
+        "{err}"
+    );
+    let other_model = EvalOptions {
+        model_id: OpenAiConfig {
+            model_name: "another-model".into(),
+            ..cfg.clone()
+        }
+        .identity(),
+        ..resumed.clone()
+    };
+    let err = run_eval(&mut model, &other_model, |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("model") && !err.contains("reasoning"), "{err}");
+    assert_eq!(model.stats().requests, 0);
+    assert_eq!(read_records(&out.join("records.jsonl")).unwrap().len(), 3);
+    // A larger limit extends the same run.
+    let extended = EvalOptions {
+        limit: Some(4),
+        ..resumed
+    };
+    let s3 = run_eval(&mut model, &extended, |_| {}).unwrap();
+    assert_eq!((s3.ran, s3.skipped), (1, 3));
 }

@@ -196,6 +196,7 @@ fn llama_server_episodes_and_entropy_bracket() {
         parse_fallback: Action::TurnLeft,
         sim,
         policy: None,
+        model_id: serde_json::Value::Null,
     };
     let mut model = OpenAiModel::new(OpenAiConfig {
         parser: adanav_model::ParserConfig {

@@ -404,3 +404,49 @@ fn a_share_without_a_learner_is_an_error_and_shares_are_deterministic() {
         assert_eq!(x.noise, y.noise);
     }
 }
+
+#[test]
+fn a_wider_stop_radius_stops_the_expert_earlier_inside_it() {
+    let src = source();
+    let wide = TrajectoryConfig {
+        stop_radius: Some(1.5),
+        ..cfg(0.0)
+    };
+    let mut shorter = 0;
+    for i in 0..EPISODES {
+        let narrow = run(i, &cfg(0.0), 1);
+        let t = run(i, &wide, 1);
+        assert!(t.success, "episode {} did not succeed", t.episode_id);
+        assert_eq!(t.decisions.last().unwrap().action_text, "stop");
+        // Only the last decision is a stop, and it is taken inside the radius.
+        assert!(t.decisions[..t.decisions.len() - 1]
+            .iter()
+            .all(|d| d.action_text != "stop"));
+        let (task, _) = src.task(i).unwrap();
+        let end = t.poses.last().unwrap().position;
+        let d = task.distance_from(end);
+        assert!(
+            d < 1.5,
+            "episode {}: stopped {d:.2} m from the goal",
+            t.episode_id
+        );
+        // The same route, cut where the radius is first entered (the last pose is the
+        // STOP's, a repeat of the one before).
+        let k = t.poses.len() - 1;
+        assert!(k < narrow.poses.len());
+        assert_eq!(t.poses[..k], narrow.poses[..k]);
+        shorter += usize::from(t.poses.len() < narrow.poses.len());
+    }
+    assert!(shorter > 0, "no episode ended earlier with a 1.5 m radius");
+    let (mut task, renderer) = src.task(0).unwrap();
+    for bad in [0.0, 3.0, f64::NAN] {
+        let c = TrajectoryConfig {
+            stop_radius: Some(bad),
+            ..cfg(0.0)
+        };
+        let e = rollout(&mut task, &renderer, &c, 0, 0, None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("stop_radius"), "{e}");
+    }
+}

@@ -162,8 +162,15 @@ impl NavTask {
     /// The oracle expert toward the first goal (VLN-CE's expert uses the first goal),
     /// stopping within one forward step of it.
     pub fn follower(&self) -> ShortestPathFollower {
+        self.follower_with_stop_radius(self.env.config().forward_step)
+    }
+
+    /// The oracle expert toward the first goal, stopping within `stop_radius` metres
+    /// (geodesic) of it: a wider radius than one step labels STOP over a region instead of
+    /// at one pose (VLN-CE's DAgger oracle uses 0.5 m).
+    pub fn follower_with_stop_radius(&self, stop_radius: f64) -> ShortestPathFollower {
         let cfg = self.env.config();
-        ShortestPathFollower::new(self.fields[0].clone(), cfg.turn_angle(), cfg.forward_step)
+        ShortestPathFollower::new(self.fields[0].clone(), cfg.turn_angle(), stop_radius)
     }
 }
 

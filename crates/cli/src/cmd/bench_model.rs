@@ -73,6 +73,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             parse_fallback: ParserConfig::default().fallback.action(),
             sim: model.sim_config(),
             policy: None,
+            model_id: serde_json::Value::Null,
         };
         let summary = run_eval(&mut model, &opts, |_| {})
             .with_context(|| format!("running {}", args.episodes.display()))?;

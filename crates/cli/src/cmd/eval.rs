@@ -149,6 +149,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         parse_fallback: adanav_sim::Action::Stop,
         sim: Default::default(),
         policy,
+        model_id: serde_json::Value::Null,
     };
     if let ModelArg::Embedded = args.model {
         let mut model = EmbeddedModel::from_checkpoint(&args.checkpoint).with_context(|| {
@@ -159,6 +160,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         })?;
         opts.sim = model.sim_config();
         opts.parse_fallback = ParserConfig::default().fallback.action();
+        opts.model_id = model.identity().context("digesting the model's weights")?;
         let summary =
             run_eval(&mut model, &opts, |line| eprintln!("{line}")).with_context(|| {
                 format!(
@@ -186,6 +188,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let cfg = args.openai.resolve()?;
     opts.sim = sim_config(&cfg);
     opts.parse_fallback = cfg.parser.fallback.action();
+    opts.model_id = cfg.identity();
     let mut model = OpenAiModel::new(cfg).context("setting up the OpenAI-compatible backend")?;
     let summary = run_eval(&mut model, &opts, |line| eprintln!("{line}")).with_context(|| {
         format!(

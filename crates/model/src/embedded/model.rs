@@ -112,6 +112,32 @@ impl EmbeddedModel {
         }
     }
 
+    /// What this model is, for run identities ([`crate::eval::run_identity`]): the digest
+    /// of every weight and of the checkpoint config (architecture, tokenizer size).
+    pub fn identity(&self) -> Result<serde_json::Value> {
+        let tensors: std::collections::HashMap<String, candle_core::Tensor> = self
+            .net
+            .varmap
+            .data()
+            .lock()
+            .map_err(|_| ModelError::Tensor("the weights' lock is poisoned".into()))?
+            .iter()
+            .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+            .collect();
+        let weights = crate::digest::tensors_digest(&tensors)?;
+        let mut d = crate::digest::Digest::default();
+        d.update(
+            serde_json::to_string(&self.net.config)
+                .map_err(|e| ModelError::Tensor(format!("checkpoint config: {e}")))?
+                .as_bytes(),
+        );
+        Ok(serde_json::json!({
+            "kind": "embedded",
+            "weights": weights,
+            "config": d.hex(),
+        }))
+    }
+
     /// The network.
     pub fn net(&self) -> &LoadedVla {
         &self.net

@@ -70,6 +70,13 @@ pub struct TrajectoryConfig {
     pub policy_levels: Vec<f64>,
     /// Most decisions (macro-actions) per episode (default: 120).
     pub max_decisions: usize,
+    /// Geodesic distance to the goal (metres) below which the expert stops, in (0, 3)
+    /// (default: unset, one forward step as in [`NavTask::follower`]). A wider radius labels
+    /// STOP at every decision pose near the goal rather than at the single pose that ends
+    /// the reference path: success is scored within 3 m, and a small model cannot tell
+    /// 0.25 m from 1 m in a 64 x 64 frame, so the one-pose label teaches it to walk on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stop_radius: Option<f64>,
     /// Camera of the privileged oracle render (default: 64 x 64, HFOV 90 deg, 1.25 m).
     pub oracle_camera: Camera,
     /// Oracle thresholds (default: [`OracleConfig::default`]).
@@ -82,6 +89,7 @@ impl Default for TrajectoryConfig {
             noise_levels: vec![0.0, 0.1, 0.2, 0.3],
             policy_levels: vec![0.0],
             max_decisions: 120,
+            stop_radius: None,
             oracle_camera: Camera::with_size(64, 64),
             oracle: OracleConfig::default(),
         }
@@ -109,6 +117,14 @@ impl TrajectoryConfig {
                 "trajectory config policy_levels {:?}: give at least one share in [0, 1]",
                 self.policy_levels
             )));
+        }
+        if let Some(r) = self.stop_radius {
+            if !(r > 0.0 && r < NEAR_GOAL) {
+                return Err(bad(format!(
+                    "trajectory config stop_radius {r}: give metres in (0, {NEAR_GOAL}) (the \
+                     success radius), or leave it out for one forward step"
+                )));
+            }
         }
         self.oracle_camera
             .validate()
@@ -359,7 +375,10 @@ pub fn rollout(
         }
         _ => None,
     };
-    let mut follower = task.follower();
+    let mut follower = match cfg.stop_radius {
+        Some(r) => task.follower_with_stop_radius(r),
+        None => task.follower(),
+    };
     let mut poses = vec![task.env.pose()];
     let mut pose_labels: Vec<Option<Action>> = vec![None];
     let mut decisions = Vec::new();

@@ -137,6 +137,25 @@ impl Default for OpenAiConfig {
 }
 
 impl OpenAiConfig {
+    /// What this backend is, for run identities ([`crate::eval::run_identity`]): the served
+    /// model and every setting that changes its replies. Not the server URLs, timeouts,
+    /// retries or concurrency: a run may be resumed against the same model served elsewhere.
+    pub fn identity(&self) -> serde_json::Value {
+        serde_json::json!({
+            "kind": "openai",
+            "model_name": self.model_name,
+            "top_logprobs": self.top_logprobs,
+            "vocab_size": self.vocab_size,
+            "action_max_tokens": self.action_max_tokens,
+            "reasoning_max_tokens": self.reasoning_max_tokens,
+            "temperature": self.temperature,
+            "send_seed": self.send_seed,
+            "history_frames": self.history_frames,
+            "jpeg_quality": self.jpeg_quality,
+            "parser": format!("{:?}", self.parser),
+        })
+    }
+
     /// Reads a TOML config; missing fields take their defaults.
     pub fn from_file(path: &Path) -> Result<OpenAiConfig> {
         let text = std::fs::read_to_string(path).map_err(|e| ModelError::File {
