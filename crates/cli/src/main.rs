@@ -115,6 +115,7 @@ mod committed_configs {
         for name in [
             "pretrain.toml",
             "pretrain-phase2.toml",
+            "pretrain-phase3.toml",
             "pretrain-dagger.toml",
         ] {
             let cfg = crate::cmd::pretrain::read_config(Some(&config(name)))
@@ -126,5 +127,27 @@ mod committed_configs {
         let dagger =
             crate::cmd::pretrain::read_config(Some(&config("pretrain-dagger.toml"))).unwrap();
         assert!(dagger.policy_from.is_some() && dagger.sample_stop);
+        let phase3 =
+            crate::cmd::pretrain::read_config(Some(&config("pretrain-phase3.toml"))).unwrap();
+        assert_eq!(phase3.trajectory.stop_radius, Some(1.5));
+        // The dataset configs (one seed each, so their houses are disjoint).
+        let mut seeds = Vec::new();
+        for name in ["generate.toml", "pretrain-data.toml", "pretrain-data3.toml"] {
+            let args = crate::cmd::generate::Args {
+                out: PathBuf::from("unused"),
+                seed: None,
+                config: Some(config(name)),
+                train: None,
+                val_seen: None,
+                val_unseen: None,
+                quiet: true,
+            };
+            let cfg =
+                crate::cmd::generate::resolve(&args).unwrap_or_else(|e| panic!("{name}: {e:#}"));
+            seeds.push(cfg.seed);
+        }
+        seeds.sort_unstable();
+        seeds.dedup();
+        assert_eq!(seeds.len(), 3, "two dataset configs share a root seed");
     }
 }
