@@ -20,7 +20,9 @@
 //! reasoning poses it was off the reference path, yet it wrote "on track" at 97 % of them).
 //! Two stop rules keep the labels useful: when the expert stops, the stop is executed (the
 //! episode ends at a true goal pose); when only the learner stops, the expert's macro is
-//! executed instead, so the premature stop is labelled and the episode goes on.
+//! executed instead, so the premature stop is labelled and the episode goes on. Where the
+//! expert stops is `stop_radius` (default one step, 0.25 m, as `NavTask::follower`): the
+//! committed model's third phase uses 1.5 m, which lifted its val_unseen SR from 18 to 36 %.
 //!
 //! Determinism: the noise level and perturbations of an episode come from a ChaCha8 stream
 //! keyed by `(seed, episode index)`, the learner's share and its coin flips from a second
