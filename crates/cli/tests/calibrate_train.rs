@@ -130,6 +130,20 @@ fn eval_calibrate_train_and_resume() {
 
     // 1. A run without reasoning gives the per-step entropies.
     ok(&eval(&url, &val, "none", &base, &[]));
+    // The oracle-reasoning diagnostic inserts texts into the embedded model only.
+    let refused = eval(
+        &url,
+        &val,
+        "always",
+        &dir.path().join("oracle"),
+        &["--reasoning-text", "oracle"],
+    );
+    assert!(!refused.status.success());
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        err.contains("--reasoning-text oracle needs --model embedded"),
+        "{err}"
+    );
 
     // 2. tau0 from the per-episode maxima.
     let records = base.join("records.jsonl");

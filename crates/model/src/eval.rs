@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use adanav::{
-    Agent, AgentConfig, EnvSource, ModeSet, ModeSetKind, NavModel, PriorConfig, Trigger,
+    Agent, AgentConfig, EnvSource, ModeSet, ModeSetKind, NavEnv, NavModel, PriorConfig, Trigger,
     TriggerConfig, TriggerKind, UarBlock,
 };
 use adanav_eval::{EpisodeRecord, ScoreConfig, ScoreReport, Trajectories, TrajectoryEntry};
@@ -477,12 +477,30 @@ fn trajectories(records: &[EpisodeRecord]) -> Trajectories {
         .collect()
 }
 
-/// Runs the evaluation with `model`; `progress` gets one line per finished batch.
+/// Runs the evaluation with `model` on the simulator ([`SimEnvSource`]); `progress` gets
+/// one line per finished batch.
 pub fn run_eval<M: NavModel<Obs = RgbFrame>>(
     model: &mut M,
     opts: &EvalOptions,
-    mut progress: impl FnMut(&str),
+    progress: impl FnMut(&str),
 ) -> Result<EvalSummary, EvalRunError> {
+    run_eval_in(model, opts, progress, SimEnvSource::new)
+}
+
+/// [`run_eval`] on envs of another observation type: `make_source` builds them over the
+/// episodes still to run (the oracle-reasoning diagnostic's privileged envs,
+/// [`crate::oracle_reasoning::OracleEnvSource`]).
+pub fn run_eval_in<M, S>(
+    model: &mut M,
+    opts: &EvalOptions,
+    mut progress: impl FnMut(&str),
+    make_source: impl FnOnce(Vec<adanav_sim::Episode>, SimEnvConfig) -> adanav::Result<S>,
+) -> Result<EvalSummary, EvalRunError>
+where
+    M: NavModel,
+    S: EnvSource,
+    S::Env: NavEnv<Obs = M::Obs>,
+{
     if opts.batch == 0 {
         return Err(adanav::CoreError::config("batch", "must be at least 1").into());
     }
@@ -514,7 +532,7 @@ pub fn run_eval<M: NavModel<Obs = RgbFrame>>(
         .cloned()
         .collect();
     let skipped = selected.len() - todo.len();
-    let source = SimEnvSource::new(todo, opts.sim)?;
+    let source = make_source(todo, opts.sim)?;
     let modes = ModeSet::from_kind(&opts.modes)?;
     let heuristic = |kind, interval| TriggerConfig {
         kind,

@@ -101,6 +101,11 @@ impl SimEnv {
         &self.task
     }
 
+    /// The renderer of the task's house (its privileged channels serve diagnostics only).
+    pub fn renderer(&self) -> &Arc<Renderer> {
+        &self.renderer
+    }
+
     fn render(&self) -> adanav::Result<RgbFrame> {
         RgbFrame::render(&self.renderer, &self.task.env.pose(), &self.camera)
             .map_err(|e| env_err(&self.episode_id, e))

@@ -569,3 +569,124 @@ fn a_checkpoint_as_dagger_learner_drives_the_rollouts() {
         .to_string();
     assert!(e.contains("no-such-checkpoint"), "{e}");
 }
+
+#[test]
+fn oracle_reasoning_puts_the_oracle_text_of_the_pose_in_context() {
+    use adanav::ModeSetKind;
+    use adanav_model::embedded::oracle::{oracle_texts, progress_index, OracleInput};
+    use adanav_model::embedded::trajectory::{desired_heading, RolloutSource, TrajectoryConfig};
+    use adanav_model::eval::{read_records, run_eval_in, EvalOptions, Reasoning};
+    use adanav_model::oracle_reasoning::{OracleEnvSource, OracleReasoner};
+    use adanav_sim::config::AgentConfig;
+    use adanav_sim::housegen::HouseConfig;
+    use adanav_sim::{Action, Pose};
+
+    // Inserting a text puts exactly it in the memory, and the next act reads it.
+    let frame = test_frame(32, 32, 5);
+    let mut model = EmbeddedModel::new(
+        tiny(5),
+        ParserConfig::default(),
+        GenerationConfig::default(),
+    );
+    model.begin(&[start("a")]).unwrap();
+    let req = [ActRequest {
+        slot: 0,
+        obs: &frame,
+    }];
+    assert!(model
+        .insert_reasoning(0, ReasoningMode::Summary, "done 1 of 2 .")
+        .is_err());
+    let before = model.act(&req).unwrap();
+    // Longer than the tiny model's 12 reasoning tokens: truncated like a generated text.
+    let long = "done 1 of 2 . now : stop near the blue table .";
+    let n = model
+        .insert_reasoning(0, ReasoningMode::Summary, long)
+        .unwrap();
+    assert_eq!(n, 12 + 1, "max_reason_tokens + EOS");
+    let text = "done 1 of 2 . now : stop .";
+    let n = model
+        .insert_reasoning(0, ReasoningMode::Summary, text)
+        .unwrap();
+    assert_eq!(n as usize, text.split(' ').count() + 1, "words + EOS");
+    assert_eq!(
+        model.memory_texts(0).unwrap(),
+        vec![(ReasoningMode::Summary, text.to_string())]
+    );
+    let after = model.act(&req).unwrap();
+    let (TokenDistributions::FullLogits(a), TokenDistributions::FullLogits(b)) =
+        (&before[0].distributions, &after[0].distributions)
+    else {
+        panic!()
+    };
+    assert!(a[0].iter().zip(&b[0]).any(|(x, y)| (x - y).abs() > 1e-4));
+
+    // An evaluation with oracle texts: every reasoning text in the records is the oracle's
+    // text of that mode, rebuilt independently at the decision's pose.
+    let data = train_set(3);
+    let episodes = data.path().join("r2r/train/train.json.gz");
+    let out = tempfile::tempdir().unwrap();
+    let mut sim = model.sim_config();
+    sim.agent.max_steps = 12;
+    let opts = EvalOptions {
+        episodes: episodes.clone(),
+        gt: None,
+        out: out.path().to_path_buf(),
+        reasoning: Reasoning::Always,
+        modes: ModeSetKind::All,
+        limit: Some(2),
+        batch: 2,
+        resume: false,
+        seed: 0,
+        // The random model's texts seldom parse: walk on instead of stopping at once.
+        parse_fallback: Action::MoveForward,
+        sim,
+        policy: None,
+        model_id: serde_json::json!({"reasoning_text": "oracle"}),
+    };
+    let mut oracle = OracleReasoner::new(model);
+    let s = run_eval_in(&mut oracle, &opts, |_| {}, OracleEnvSource::new).unwrap();
+    assert_eq!(s.ran, 2);
+    let records = read_records(&out.path().join("records.jsonl")).unwrap();
+    let file = adanav_sim::read_episodes(&episodes).unwrap();
+    let source = RolloutSource::new(
+        file.episodes[..2].to_vec(),
+        AgentConfig::default(),
+        &HouseConfig::default(),
+    )
+    .unwrap();
+    let tcfg = TrajectoryConfig::default();
+    let mut checked = 0;
+    for rec in &records {
+        let i = source
+            .episodes()
+            .iter()
+            .position(|e| e.episode_id.0 == rec.episode_id)
+            .unwrap();
+        let (task, renderer) = source.task(i).unwrap();
+        let field = task.follower().field().clone();
+        let mut pose = task.start();
+        let mut progress = 0;
+        for step in &rec.steps {
+            progress = progress_index(&task.episode, pose.position, progress);
+            if let (Some(mode), Some(got)) = (step.mode, step.reasoning_text.as_deref()) {
+                let frame = renderer.render_full(&pose, &tcfg.oracle_camera).unwrap();
+                let input = OracleInput {
+                    house: &task.house,
+                    episode: &task.episode,
+                    pose,
+                    frame: &frame,
+                    desired_heading: desired_heading(&field, &pose),
+                    distance_to_goal: task.distance_from(pose.position),
+                    progress_index: progress,
+                };
+                assert_eq!(got, oracle_texts(&input, &tcfg.oracle).get(mode));
+                checked += 1;
+            }
+            pose = Pose {
+                position: step.position,
+                heading: step.heading,
+            };
+        }
+    }
+    assert!(checked >= 4, "only {checked} reasoning steps checked");
+}

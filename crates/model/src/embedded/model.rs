@@ -158,6 +158,35 @@ impl EmbeddedModel {
         Ok(out)
     }
 
+    /// Puts a given reasoning text into a slot's memory in place of a generated one, exactly
+    /// where [`NavModel::reason`] would put its own (the next `act` re-decides at the same
+    /// step with it in context). For the oracle-reasoning diagnostic
+    /// ([`crate::oracle_reasoning`]); returns the text's token count (truncated to the
+    /// checkpoint's `max_reason_tokens`, as a generated text would be).
+    pub fn insert_reasoning(
+        &mut self,
+        slot: usize,
+        mode: adanav_eval::ReasoningMode,
+        text: &str,
+    ) -> Result<u32> {
+        let max = self.net.vla.config().max_reason_tokens;
+        let mut ids = self.net.tokenizer.encode(text)?;
+        ids.truncate(max);
+        let s = self
+            .slots
+            .get_mut(slot)
+            .ok_or_else(|| ModelError::Tensor(format!("no slot {slot}")))?;
+        if s.current.is_none() {
+            return Err(ModelError::Tensor(
+                "reasoning inserted before any frame was seen".into(),
+            ));
+        }
+        let n = ids.len() as u32;
+        s.memory.set(mode, ids);
+        s.reasoned = true;
+        Ok(n + 1)
+    }
+
     /// Encodes a frame and appends it to the slot's history as the newest frame.
     fn push_frame(net: &LoadedVla, slot: &mut Slot, frame: &RgbFrame) -> Result<()> {
         let vla = &net.vla;

@@ -1,0 +1,257 @@
+//! Diagnostic: the embedded model reasoning with the *oracle's* text instead of its own
+//! (`adanav eval --model embedded --reasoning-text oracle`). It measures how much a
+//! reasoning text can carry: the SR of a trigger with oracle texts in context is the
+//! ceiling of that trigger with generated ones, and the gap between the two is what the
+//! model's generation loses. It uses privileged ground truth at evaluation time, so its
+//! numbers are never results of the model; the run identity says `reasoning_text: oracle`.
+//!
+//! [`OracleEnvSource`] wraps the simulator envs: each observation is the RGB frame the model
+//! reads plus the oracle's texts at that pose ([`crate::embedded::oracle::oracle_texts`],
+//! the same builder, camera and thresholds as the pretraining targets, from
+//! [`TrajectoryConfig::default`]). [`OracleReasoner`] wraps the [`EmbeddedModel`]: it passes
+//! only the RGB frame on, and its `reason` inserts the oracle text of the requested mode
+//! into the slot's memory ([`EmbeddedModel::insert_reasoning`]), where a generated text
+//! would go. Reasoning "tokens" are then the oracle text's length (nothing is decoded).
+//!
+//! One difference from pretraining: progress along the reference path
+//! ([`progress_index`]) advances at every env step here, at every decision there; both are
+//! monotone with the same 3-point window.
+
+use std::sync::Arc;
+
+use adanav::{
+    ActOutput, ActRequest, EnvSource, EpisodeStart, FeatureDims, NavEnv, NavModel, ReasonOutput,
+    ReasonRequest,
+};
+use adanav_sim::geodesic::GeodesicField;
+use adanav_sim::{Action, Episode, Pose};
+
+use crate::embedded::oracle::{episode_clauses, oracle_texts, progress_index, OracleTexts};
+use crate::embedded::trajectory::{desired_heading, TrajectoryConfig};
+use crate::embedded::EmbeddedModel;
+use crate::sim_env::{RgbFrame, SimEnv, SimEnvConfig, SimEnvSource};
+
+/// What an oracle env observes: the model's RGB frame and the oracle's texts at the pose.
+#[derive(Debug, Clone)]
+pub struct OracleObs {
+    /// The RGB frame (all the model reads).
+    pub rgb: RgbFrame,
+    /// The oracle's text in every mode at this pose.
+    pub oracle: OracleTexts,
+}
+
+/// A simulator env whose observations carry the oracle's texts.
+#[derive(Debug)]
+pub struct OracleEnv {
+    inner: SimEnv,
+    field: Arc<GeodesicField>,
+    progress: usize,
+    cfg: TrajectoryConfig,
+}
+
+impl OracleEnv {
+    /// Wraps `inner`; an error names the episode when its alignment is unusable.
+    pub fn new(inner: SimEnv) -> adanav::Result<OracleEnv> {
+        let task = inner.task();
+        episode_clauses(&task.episode)
+            .map_err(|e| e.into_core("oracle", &task.episode.episode_id.0))?;
+        Ok(OracleEnv {
+            field: task.follower().field().clone(),
+            inner,
+            progress: 0,
+            cfg: TrajectoryConfig::default(),
+        })
+    }
+
+    fn observe(&mut self, rgb: RgbFrame) -> adanav::Result<OracleObs> {
+        let task = self.inner.task();
+        let pose = task.env.pose();
+        let id = &task.episode.episode_id.0;
+        self.progress = progress_index(&task.episode, pose.position, self.progress);
+        let frame = self
+            .inner
+            .renderer()
+            .render_full(&pose, &self.cfg.oracle_camera)
+            .map_err(|e| adanav::CoreError::Env {
+                episode_id: id.clone(),
+                problem: format!("oracle render at {pose:?}: {e}"),
+            })?;
+        let input = crate::embedded::oracle::OracleInput {
+            house: &task.house,
+            episode: &task.episode,
+            pose,
+            frame: &frame,
+            desired_heading: desired_heading(&self.field, &pose),
+            distance_to_goal: task.distance_to_goal(),
+            progress_index: self.progress,
+        };
+        Ok(OracleObs {
+            rgb,
+            oracle: oracle_texts(&input, &self.cfg.oracle),
+        })
+    }
+}
+
+impl NavEnv for OracleEnv {
+    type Obs = OracleObs;
+
+    fn episode_id(&self) -> &str {
+        self.inner.episode_id()
+    }
+
+    fn scene_id(&self) -> &str {
+        self.inner.scene_id()
+    }
+
+    fn instruction(&self) -> &str {
+        self.inner.instruction()
+    }
+
+    fn reset(&mut self) -> adanav::Result<OracleObs> {
+        let rgb = self.inner.reset()?;
+        self.progress = 0;
+        self.observe(rgb)
+    }
+
+    fn step(&mut self, action: Action) -> adanav::Result<(OracleObs, bool)> {
+        let (rgb, done) = self.inner.step(action)?;
+        Ok((self.observe(rgb)?, done))
+    }
+
+    fn distance_to_goal(&self) -> f64 {
+        self.inner.distance_to_goal()
+    }
+
+    fn pose(&self) -> Pose {
+        self.inner.pose()
+    }
+
+    fn stop_called(&self) -> bool {
+        self.inner.stop_called()
+    }
+
+    fn steps_taken(&self) -> u32 {
+        self.inner.steps_taken()
+    }
+}
+
+/// [`SimEnvSource`] with oracle observations.
+#[derive(Debug)]
+pub struct OracleEnvSource {
+    inner: SimEnvSource,
+}
+
+impl OracleEnvSource {
+    /// Envs over `episodes` (see [`SimEnvSource::new`]).
+    pub fn new(episodes: Vec<Episode>, cfg: SimEnvConfig) -> adanav::Result<OracleEnvSource> {
+        Ok(OracleEnvSource {
+            inner: SimEnvSource::new(episodes, cfg)?,
+        })
+    }
+}
+
+impl EnvSource for OracleEnvSource {
+    type Env = OracleEnv;
+
+    fn len(&self) -> usize {
+        self.inner.len()
+    }
+
+    fn make(&self, index: usize) -> adanav::Result<OracleEnv> {
+        OracleEnv::new(self.inner.make(index)?)
+    }
+}
+
+/// The embedded model with the oracle's reasoning texts in place of its own.
+#[derive(Debug)]
+pub struct OracleReasoner {
+    model: EmbeddedModel,
+    /// Per slot: the oracle's texts at the slot's newest observation.
+    latest: Vec<Option<OracleTexts>>,
+}
+
+impl OracleReasoner {
+    /// Wraps `model`.
+    pub fn new(model: EmbeddedModel) -> OracleReasoner {
+        OracleReasoner {
+            model,
+            latest: Vec::new(),
+        }
+    }
+
+    /// The wrapped model.
+    pub fn model(&self) -> &EmbeddedModel {
+        &self.model
+    }
+
+    fn keep(&mut self, slot: usize, texts: &OracleTexts) {
+        if let Some(l) = self.latest.get_mut(slot) {
+            *l = Some(texts.clone());
+        }
+    }
+}
+
+impl NavModel for OracleReasoner {
+    type Obs = OracleObs;
+
+    fn feature_dims(&self) -> FeatureDims {
+        self.model.feature_dims()
+    }
+
+    fn begin(&mut self, episodes: &[EpisodeStart]) -> adanav::Result<()> {
+        self.latest = vec![None; episodes.len()];
+        self.model.begin(episodes)
+    }
+
+    fn act(&mut self, requests: &[ActRequest<'_, OracleObs>]) -> adanav::Result<Vec<ActOutput>> {
+        for r in requests {
+            self.keep(r.slot, &r.obs.oracle);
+        }
+        let inner: Vec<ActRequest<'_, RgbFrame>> = requests
+            .iter()
+            .map(|r| ActRequest {
+                slot: r.slot,
+                obs: &r.obs.rgb,
+            })
+            .collect();
+        self.model.act(&inner)
+    }
+
+    fn reason(&mut self, requests: &[ReasonRequest]) -> adanav::Result<Vec<ReasonOutput>> {
+        requests
+            .iter()
+            .map(|r| {
+                let t0 = std::time::Instant::now();
+                let text = self
+                    .latest
+                    .get(r.slot)
+                    .and_then(|l| l.as_ref())
+                    .map(|t| t.get(r.mode).to_string())
+                    .ok_or_else(|| {
+                        adanav::CoreError::config(
+                            "reason",
+                            format!("slot {} reasons before any observation", r.slot),
+                        )
+                    })?;
+                let tokens = self
+                    .model
+                    .insert_reasoning(r.slot, r.mode, &text)
+                    .map_err(|e| e.into_core("reason", &format!("slot {}", r.slot)))?;
+                Ok(ReasonOutput {
+                    text,
+                    tokens,
+                    wall_ms: t0.elapsed().as_secs_f64() * 1e3,
+                })
+            })
+            .collect()
+    }
+
+    fn observe(&mut self, slot: usize, obs: &OracleObs) -> adanav::Result<()> {
+        self.keep(slot, &obs.oracle);
+        self.model.observe(slot, &obs.rgb)
+    }
+
+    fn end(&mut self, slots: &[usize]) -> adanav::Result<()> {
+        self.model.end(slots)
+    }
+}
