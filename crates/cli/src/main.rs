@@ -116,6 +116,7 @@ mod committed_configs {
             "pretrain.toml",
             "pretrain-phase2.toml",
             "pretrain-phase3.toml",
+            "pretrain-phase4.toml",
             "pretrain-dagger.toml",
         ] {
             let cfg = crate::cmd::pretrain::read_config(Some(&config(name)))
@@ -132,7 +133,12 @@ mod committed_configs {
         assert_eq!(phase3.trajectory.stop_radius, Some(1.5));
         // The dataset configs (one seed each, so their houses are disjoint).
         let mut seeds = Vec::new();
-        for name in ["generate.toml", "pretrain-data.toml", "pretrain-data3.toml"] {
+        for name in [
+            "generate.toml",
+            "pretrain-data.toml",
+            "pretrain-data3.toml",
+            "pretrain-data4.toml",
+        ] {
             let args = crate::cmd::generate::Args {
                 out: PathBuf::from("unused"),
                 seed: None,
@@ -148,6 +154,6 @@ mod committed_configs {
         }
         seeds.sort_unstable();
         seeds.dedup();
-        assert_eq!(seeds.len(), 3, "two dataset configs share a root seed");
+        assert_eq!(seeds.len(), 4, "two dataset configs share a root seed");
     }
 }
