@@ -117,6 +117,7 @@ mod committed_configs {
             "pretrain-phase2.toml",
             "pretrain-phase3.toml",
             "pretrain-phase4.toml",
+            "pretrain-phase5.toml",
             "pretrain-dagger.toml",
         ] {
             let cfg = crate::cmd::pretrain::read_config(Some(&config(name)))
@@ -131,6 +132,9 @@ mod committed_configs {
         let phase3 =
             crate::cmd::pretrain::read_config(Some(&config("pretrain-phase3.toml"))).unwrap();
         assert_eq!(phase3.trajectory.stop_radius, Some(1.5));
+        let phase5 =
+            crate::cmd::pretrain::read_config(Some(&config("pretrain-phase5.toml"))).unwrap();
+        assert_eq!(phase5.reason_off_track_share, Some(0.6));
         // The dataset configs (one seed each, so their houses are disjoint).
         let mut seeds = Vec::new();
         for name in [

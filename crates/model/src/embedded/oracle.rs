@@ -23,6 +23,9 @@ use crate::error::{ModelError, Result};
 /// VLN-CE's success radius, so "now: stop by the sofa" is said where stopping succeeds.
 pub const NEAR_GOAL: f64 = 3.0;
 
+/// The error correction's text where the agent is on track.
+pub const ON_TRACK: &str = "i am on track .";
+
 /// The oracle's text in every reasoning mode at one decision.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct OracleTexts {
@@ -37,6 +40,11 @@ pub struct OracleTexts {
 }
 
 impl OracleTexts {
+    /// Whether the error correction says the agent is off track.
+    pub fn off_track(&self) -> bool {
+        self.error_correction != ON_TRACK
+    }
+
     /// The text of `mode`.
     pub fn get(&self, mode: ReasoningMode) -> &str {
         match mode {
@@ -312,7 +320,7 @@ fn correction(input: &OracleInput, cfg: &OracleConfig) -> String {
     let d = distance_to_path(input.episode, input.pose.position);
     let e = wrap_angle(input.desired_heading - input.pose.heading);
     if d <= cfg.off_track_distance && e.abs() <= cfg.off_track_heading_deg.to_radians() {
-        return "i am on track .".to_string();
+        return ON_TRACK.to_string();
     }
     // Positive heading change is a left turn (pose.rs), so e > 0 means the way is leftwards.
     let (side, turn) = if e.abs() > 135f64.to_radians() {

@@ -93,6 +93,13 @@ pub struct PretrainConfig {
     pub reason_samples: usize,
     /// Weight of the reasoning loss (default 0.5).
     pub reason_loss_weight: f64,
+    /// Share of error-correction reasoning examples drawn from the trajectory's off-track
+    /// decisions (where the oracle says "off track"), when it has any, in (0, 1]; unset:
+    /// decisions uniformly, as for the other modes (default). Why: off-track decisions are
+    /// ~12 % of the perturbed expert rollouts but ~60 % of the poses where an evaluated
+    /// agent reasons, so the uniform draw teaches the generator to say "on track".
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reason_off_track_share: Option<f64>,
     /// Weight of action examples at inflection points, where the expert's action text
     /// differs from the one at the previous decision (VLN-CE's inflection weighting against
     /// collapsing onto the majority action; 1 disables; default 3.2, VLN-CE's R2R value).
@@ -144,6 +151,7 @@ impl Default for PretrainConfig {
             action_samples: 12,
             reason_samples: 3,
             reason_loss_weight: 0.5,
+            reason_off_track_share: None,
             inflection_weight: 3.2,
             memory_none_prob: 0.4,
             memory_empty_prob: 0.5,
@@ -369,6 +377,38 @@ fn with_targets(net: &LoadedVla, mut seq: Sequence, out: &[u32]) -> (Sequence, V
     (seq, targets)
 }
 
+/// The decision and mode of one reasoning example among `n` decisions: both uniform, unless
+/// `off_track_share` is set, when an error-correction example comes from `off_track` (the
+/// off-track decisions) with that probability (see `reason_off_track_share`).
+fn draw_reason_example(
+    n: usize,
+    off_track: &[usize],
+    off_track_share: Option<f64>,
+    rng: &mut ChaCha8Rng,
+) -> (usize, ReasoningMode) {
+    let mode_of =
+        |rng: &mut ChaCha8Rng| ReasoningMode::ALL[rng.random_range(0..ReasoningMode::ALL.len())];
+    match off_track_share {
+        // The original draw order, so configs without the knob are unchanged.
+        None => {
+            let j = rng.random_range(0..n);
+            (j, mode_of(rng))
+        }
+        Some(share) => {
+            let mode = mode_of(rng);
+            let j = if mode == ReasoningMode::ErrorCorrection
+                && !off_track.is_empty()
+                && rng.random_bool(share)
+            {
+                off_track[rng.random_range(0..off_track.len())]
+            } else {
+                rng.random_range(0..n)
+            };
+            (j, mode)
+        }
+    }
+}
+
 #[allow(clippy::too_many_arguments)]
 fn build_batch(
     net: &LoadedVla,
@@ -440,9 +480,14 @@ fn build_batch(
                 1.0
             });
         }
+        let off_track: Vec<usize> = match cfg.reason_off_track_share {
+            Some(_) => (0..n)
+                .filter(|&j| trajs[ti].decisions[j].oracle.off_track())
+                .collect(),
+            None => Vec::new(),
+        };
         for _ in 0..cfg.reason_samples {
-            let j = rng.random_range(0..n);
-            let mode = ReasoningMode::ALL[rng.random_range(0..ReasoningMode::ALL.len())];
+            let (j, mode) = draw_reason_example(n, &off_track, cfg.reason_off_track_share, rng);
             let mem = sample_memory(tt, j, Some(mode), cfg, rng);
             let target = &tt.decisions[j].2[mode_slot(mode)];
             let (s, tg) = with_targets(net, prompt_at(j, Task::Reason(mode), &mem), target);
@@ -641,6 +686,14 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
             field: "trajectories_per_batch",
             problem: "trajectories_per_batch and epochs must be positive".into(),
         });
+    }
+    if let Some(share) = cfg.reason_off_track_share {
+        if !(share > 0.0 && share <= 1.0) {
+            return Err(ModelError::Config {
+                field: "reason_off_track_share",
+                problem: format!("{share}: give a share in (0, 1], or leave it out"),
+            });
+        }
     }
     let out = &opts.out;
     let state_path = out.join(STATE_FILE);
@@ -919,6 +972,49 @@ mod tests {
     use adanav_sim::housegen::generate_house;
     use adanav_sim::render::Renderer;
     use adanav_sim::Pose;
+
+    #[test]
+    fn off_track_share_draws_error_corrections_from_off_track_decisions() {
+        let off = [3usize, 7];
+        // Unset: the original draws (decision, then mode), whatever the off-track list.
+        let (mut a, mut b) = (ChaCha8Rng::seed_from_u64(1), ChaCha8Rng::seed_from_u64(1));
+        for _ in 0..50 {
+            let j = a.random_range(0..10);
+            let m = ReasoningMode::ALL[a.random_range(0..ReasoningMode::ALL.len())];
+            assert_eq!(draw_reason_example(10, &off, None, &mut b), (j, m));
+        }
+        // Share 1: every error correction comes from an off-track decision; other modes and
+        // trajectories without off-track decisions stay uniform over all ten.
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let (mut ec, mut other) = (0, std::collections::BTreeSet::new());
+        for _ in 0..400 {
+            match draw_reason_example(10, &off, Some(1.0), &mut rng) {
+                (j, ReasoningMode::ErrorCorrection) => {
+                    assert!(off.contains(&j), "{j}");
+                    ec += 1;
+                }
+                (j, _) => {
+                    other.insert(j);
+                }
+            }
+            let (j, _) = draw_reason_example(10, &[], Some(1.0), &mut rng);
+            assert!(j < 10);
+        }
+        assert!(ec > 50 && other.len() == 10, "{ec} {other:?}");
+        // Share 0.5: about half of them.
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let (mut hit, mut all) = (0, 0);
+        for _ in 0..4000 {
+            if let (j, ReasoningMode::ErrorCorrection) =
+                draw_reason_example(100, &off, Some(0.5), &mut rng)
+            {
+                all += 1;
+                hit += off.contains(&j) as usize;
+            }
+        }
+        let share = hit as f64 / all as f64;
+        assert!((0.45..0.56).contains(&share), "{share}");
+    }
 
     #[test]
     fn frame_action_targets_point_at_each_labelled_frames_last_visual_token() {
