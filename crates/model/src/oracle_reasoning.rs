@@ -6,8 +6,9 @@
 //! numbers are never results of the model; the run identity says `reasoning_text: oracle`.
 //!
 //! [`OracleEnvSource`] wraps the simulator envs: each observation is the RGB frame the model
-//! reads plus the oracle's texts at that pose ([`crate::embedded::oracle::oracle_texts`],
-//! the same builder, camera and thresholds as the pretraining targets, from
+//! reads plus where the oracle would speak from ([`OracleAt`]: pose, progress, distance);
+//! the texts are built only at reasoning calls, by the pretraining targets' builder
+//! ([`crate::embedded::oracle::oracle_texts`], camera and thresholds from
 //! [`TrajectoryConfig::default`]). [`OracleReasoner`] wraps the [`EmbeddedModel`]: it passes
 //! only the RGB frame on, and its `reason` inserts the oracle text of the requested mode
 //! into the slot's memory ([`EmbeddedModel::insert_reasoning`]), where a generated text
@@ -24,29 +25,76 @@ use adanav::{
     ReasonRequest,
 };
 use adanav_sim::geodesic::GeodesicField;
-use adanav_sim::{Action, Episode, Pose};
+use adanav_sim::render::Renderer;
+use adanav_sim::{Action, Episode, House, Pose};
 
-use crate::embedded::oracle::{episode_clauses, oracle_texts, progress_index, OracleTexts};
+use crate::embedded::oracle::{
+    episode_clauses, oracle_texts, progress_index, OracleInput, OracleTexts,
+};
 use crate::embedded::trajectory::{desired_heading, TrajectoryConfig};
 use crate::embedded::EmbeddedModel;
 use crate::sim_env::{RgbFrame, SimEnv, SimEnvConfig, SimEnvSource};
 
-/// What an oracle env observes: the model's RGB frame and the oracle's texts at the pose.
+/// The ground truth of one episode that the oracle reads, shared by its observations.
+#[derive(Debug)]
+struct OracleScene {
+    house: Arc<House>,
+    renderer: Arc<Renderer>,
+    episode: Episode,
+    field: Arc<GeodesicField>,
+    cfg: TrajectoryConfig,
+}
+
+/// Where the agent is, for the oracle: its texts are built only when asked for
+/// ([`OracleAt::texts`]), i.e. at reasoning calls, not at every env step.
+#[derive(Debug, Clone)]
+pub struct OracleAt {
+    scene: Arc<OracleScene>,
+    pose: Pose,
+    progress: usize,
+    distance_to_goal: f64,
+}
+
+impl OracleAt {
+    /// The oracle's text in every mode at this pose (the pretraining targets' builder).
+    pub fn texts(&self) -> adanav::Result<OracleTexts> {
+        let sc = &self.scene;
+        let pose = self.pose;
+        let frame = sc
+            .renderer
+            .render_full(&pose, &sc.cfg.oracle_camera)
+            .map_err(|e| adanav::CoreError::Env {
+                episode_id: sc.episode.episode_id.0.clone(),
+                problem: format!("oracle render at {pose:?}: {e}"),
+            })?;
+        let input = OracleInput {
+            house: &sc.house,
+            episode: &sc.episode,
+            pose,
+            frame: &frame,
+            desired_heading: desired_heading(&sc.field, &pose),
+            distance_to_goal: self.distance_to_goal,
+            progress_index: self.progress,
+        };
+        Ok(oracle_texts(&input, &sc.cfg.oracle))
+    }
+}
+
+/// What an oracle env observes: the model's RGB frame and where the oracle would speak from.
 #[derive(Debug, Clone)]
 pub struct OracleObs {
     /// The RGB frame (all the model reads).
     pub rgb: RgbFrame,
-    /// The oracle's text in every mode at this pose.
-    pub oracle: OracleTexts,
+    /// The pose and progress the oracle's texts are built at.
+    pub oracle: OracleAt,
 }
 
-/// A simulator env whose observations carry the oracle's texts.
+/// A simulator env whose observations carry what the oracle needs.
 #[derive(Debug)]
 pub struct OracleEnv {
     inner: SimEnv,
-    field: Arc<GeodesicField>,
+    scene: Arc<OracleScene>,
     progress: usize,
-    cfg: TrajectoryConfig,
 }
 
 impl OracleEnv {
@@ -55,40 +103,33 @@ impl OracleEnv {
         let task = inner.task();
         episode_clauses(&task.episode)
             .map_err(|e| e.into_core("oracle", &task.episode.episode_id.0))?;
-        Ok(OracleEnv {
+        let scene = Arc::new(OracleScene {
+            house: task.house.clone(),
+            renderer: inner.renderer().clone(),
+            episode: task.episode.clone(),
             field: task.follower().field().clone(),
-            inner,
-            progress: 0,
             cfg: TrajectoryConfig::default(),
+        });
+        Ok(OracleEnv {
+            inner,
+            scene,
+            progress: 0,
         })
     }
 
-    fn observe(&mut self, rgb: RgbFrame) -> adanav::Result<OracleObs> {
+    fn observe(&mut self, rgb: RgbFrame) -> OracleObs {
         let task = self.inner.task();
         let pose = task.env.pose();
-        let id = &task.episode.episode_id.0;
         self.progress = progress_index(&task.episode, pose.position, self.progress);
-        let frame = self
-            .inner
-            .renderer()
-            .render_full(&pose, &self.cfg.oracle_camera)
-            .map_err(|e| adanav::CoreError::Env {
-                episode_id: id.clone(),
-                problem: format!("oracle render at {pose:?}: {e}"),
-            })?;
-        let input = crate::embedded::oracle::OracleInput {
-            house: &task.house,
-            episode: &task.episode,
-            pose,
-            frame: &frame,
-            desired_heading: desired_heading(&self.field, &pose),
-            distance_to_goal: task.distance_to_goal(),
-            progress_index: self.progress,
-        };
-        Ok(OracleObs {
+        OracleObs {
             rgb,
-            oracle: oracle_texts(&input, &self.cfg.oracle),
-        })
+            oracle: OracleAt {
+                scene: self.scene.clone(),
+                pose,
+                progress: self.progress,
+                distance_to_goal: task.distance_to_goal(),
+            },
+        }
     }
 }
 
@@ -110,12 +151,12 @@ impl NavEnv for OracleEnv {
     fn reset(&mut self) -> adanav::Result<OracleObs> {
         let rgb = self.inner.reset()?;
         self.progress = 0;
-        self.observe(rgb)
+        Ok(self.observe(rgb))
     }
 
     fn step(&mut self, action: Action) -> adanav::Result<(OracleObs, bool)> {
         let (rgb, done) = self.inner.step(action)?;
-        Ok((self.observe(rgb)?, done))
+        Ok((self.observe(rgb), done))
     }
 
     fn distance_to_goal(&self) -> f64 {
@@ -166,8 +207,8 @@ impl EnvSource for OracleEnvSource {
 #[derive(Debug)]
 pub struct OracleReasoner {
     model: EmbeddedModel,
-    /// Per slot: the oracle's texts at the slot's newest observation.
-    latest: Vec<Option<OracleTexts>>,
+    /// Per slot: where the slot's newest observation was taken.
+    latest: Vec<Option<OracleAt>>,
 }
 
 impl OracleReasoner {
@@ -179,14 +220,9 @@ impl OracleReasoner {
         }
     }
 
-    /// The wrapped model.
-    pub fn model(&self) -> &EmbeddedModel {
-        &self.model
-    }
-
-    fn keep(&mut self, slot: usize, texts: &OracleTexts) {
+    fn keep(&mut self, slot: usize, at: &OracleAt) {
         if let Some(l) = self.latest.get_mut(slot) {
-            *l = Some(texts.clone());
+            *l = Some(at.clone());
         }
     }
 }
@@ -222,17 +258,17 @@ impl NavModel for OracleReasoner {
             .iter()
             .map(|r| {
                 let t0 = std::time::Instant::now();
-                let text = self
+                let at = self
                     .latest
                     .get(r.slot)
                     .and_then(|l| l.as_ref())
-                    .map(|t| t.get(r.mode).to_string())
                     .ok_or_else(|| {
                         adanav::CoreError::config(
                             "reason",
                             format!("slot {} reasons before any observation", r.slot),
                         )
                     })?;
+                let text = at.texts()?.get(r.mode).to_string();
                 let tokens = self
                     .model
                     .insert_reasoning(r.slot, r.mode, &text)
