@@ -118,6 +118,7 @@ mod committed_configs {
             "pretrain-phase3.toml",
             "pretrain-phase4.toml",
             "pretrain-phase5.toml",
+            "pretrain-phase6.toml",
             "pretrain-dagger.toml",
         ] {
             let cfg = crate::cmd::pretrain::read_config(Some(&config(name)))
@@ -135,6 +136,9 @@ mod committed_configs {
         let phase5 =
             crate::cmd::pretrain::read_config(Some(&config("pretrain-phase5.toml"))).unwrap();
         assert_eq!(phase5.reason_off_track_share, Some(0.6));
+        let phase6 =
+            crate::cmd::pretrain::read_config(Some(&config("pretrain-phase6.toml"))).unwrap();
+        assert_eq!(phase6.model.reason_actions, 48);
         // The dataset configs (one seed each, so their houses are disjoint).
         let mut seeds = Vec::new();
         for name in [
@@ -142,6 +146,7 @@ mod committed_configs {
             "pretrain-data.toml",
             "pretrain-data3.toml",
             "pretrain-data4.toml",
+            "pretrain-data6.toml",
         ] {
             let args = crate::cmd::generate::Args {
                 out: PathBuf::from("unused"),
@@ -158,6 +163,6 @@ mod committed_configs {
         }
         seeds.sort_unstable();
         seeds.dedup();
-        assert_eq!(seeds.len(), 4, "two dataset configs share a root seed");
+        assert_eq!(seeds.len(), 5, "two dataset configs share a root seed");
     }
 }

@@ -68,6 +68,7 @@ fn main() -> Result<(), Box<dyn Error>> {
             instr,
             &Memory::default(),
             &[],
+            &[],
             FrameRef { frame, step },
             Task::Act,
         );

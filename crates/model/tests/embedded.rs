@@ -72,6 +72,7 @@ fn entropy_is_the_exact_softmax_entropy_of_the_generated_tokens() {
         &instr,
         &Memory::default(),
         &[],
+        &[],
         FrameRef { frame: 0, step: 0 },
         Task::Act,
     );
@@ -136,6 +137,7 @@ fn cached_generation_equals_full_recomputation() {
         &special,
         &instr,
         &Memory::default(),
+        &[],
         &[],
         FrameRef { frame: 0, step: 0 },
         Task::Reason(ReasoningMode::Description),
@@ -233,6 +235,64 @@ fn reasoning_text_enters_the_context_and_changes_the_action_distribution() {
 }
 
 #[test]
+fn reasoning_calls_read_the_executed_action_texts() {
+    let mut net = tiny(4);
+    let cfg = VlaConfig {
+        reason_actions: 2,
+        ..net.config.model.clone()
+    };
+    net.set_context(&cfg).unwrap();
+    let mut model = EmbeddedModel::new(net, ParserConfig::default(), GenerationConfig::default());
+    model.begin(&[start("a")]).unwrap();
+    let frame = test_frame(32, 32, 5);
+    let act = |m: &mut EmbeddedModel| {
+        m.act(&[ActRequest {
+            slot: 0,
+            obs: &frame,
+        }])
+        .unwrap()
+    };
+    act(&mut model);
+    model.set_executed_action(0, "move forward 75 cm").unwrap();
+    // Not executed until the next frame arrives.
+    assert!(model.executed_actions(0).unwrap().is_empty());
+    model.observe(0, &frame).unwrap();
+    assert_eq!(model.executed_actions(0).unwrap(), vec!["forward 75"]);
+    // act -> reason -> act: only the last decision at a step is executed.
+    act(&mut model);
+    model
+        .set_executed_action(0, "turn left 15 degrees")
+        .unwrap();
+    model
+        .reason(&[ReasonRequest {
+            slot: 0,
+            mode: ReasoningMode::Summary,
+        }])
+        .unwrap();
+    act(&mut model);
+    model
+        .set_executed_action(0, "turn right 45 degrees")
+        .unwrap();
+    model.observe(0, &frame).unwrap();
+    assert_eq!(
+        model.executed_actions(0).unwrap(),
+        vec!["forward 75", "right 45"]
+    );
+    // "stop" moves nothing, so it is no history.
+    act(&mut model);
+    model.set_executed_action(0, "stop").unwrap();
+    model.observe(0, &frame).unwrap();
+    assert_eq!(model.executed_actions(0).unwrap().len(), 2);
+    // The context setting cannot smuggle in other weight shapes.
+    let mut other = tiny(4);
+    let wider = VlaConfig {
+        d_model: 32,
+        ..other.config.model.clone()
+    };
+    assert!(other.set_context(&wider).is_err());
+}
+
+#[test]
 fn checkpoint_round_trip_and_clear_errors() {
     let dir = tempfile::tempdir().unwrap();
     let net = tiny(4);
@@ -296,6 +356,8 @@ fn pretrain_runs_resumes_exactly_and_loads() {
     let data = train_set(3);
     let mut model = VlaConfig::tiny();
     model.image_width = 32;
+    // Reasoning examples read the executed actions too.
+    model.reason_actions = 4;
     let cfg = PretrainConfig {
         episodes: data.path().join("r2r/train/train.json.gz"),
         model,
@@ -420,6 +482,7 @@ fn fit_labels(by_frame: bool, n: usize, steps: usize) -> (f32, f32) {
             &sp,
             &instr,
             &Memory::default(),
+            &[],
             &[],
             FrameRef { frame: i, step: 3 },
             Task::Act,

@@ -57,6 +57,22 @@ impl std::fmt::Debug for LoadedVla {
     }
 }
 
+impl LoadedVla {
+    /// Adopts `model`'s context settings (see [`VlaConfig::same_weights_as`]); an error if
+    /// its weight shapes differ.
+    pub fn set_context(&mut self, model: &VlaConfig) -> Result<()> {
+        if !self.config.model.same_weights_as(model) {
+            return Err(ModelError::Config {
+                field: "model",
+                problem: "the new context settings come with other weight shapes".into(),
+            });
+        }
+        self.vla.set_config(model.clone());
+        self.config.model = model.clone();
+        Ok(())
+    }
+}
+
 fn ck_err(path: &Path, problem: impl std::fmt::Display) -> ModelError {
     ModelError::Checkpoint {
         path: path.to_path_buf(),

@@ -43,6 +43,10 @@ pub struct VlaConfig {
     /// History frames a reasoning call reads: N frames sampled evenly over the whole
     /// episode so far (8).
     pub reason_history: usize,
+    /// Executed actions a reasoning call reads: the agent's own last N action texts, two
+    /// words each ("forward 75", "left 30"), after the memory (0: none, the layout of
+    /// checkpoints before this field; default 0). A context setting, not a weight shape.
+    pub reason_actions: usize,
     /// Most tokens an action text may decode, EOS included (default 6).
     pub max_action_tokens: usize,
     /// Most tokens a reasoning text may decode, EOS included (default 48).
@@ -68,6 +72,7 @@ impl Default for VlaConfig {
             history_grid: 2,
             action_history: 4,
             reason_history: 8,
+            reason_actions: 0,
             max_action_tokens: 6,
             max_reason_tokens: 48,
             max_instruction_tokens: 160,
@@ -102,6 +107,15 @@ impl VlaConfig {
     /// Visual tokens of one history frame.
     pub fn history_tokens(&self) -> usize {
         self.history_grid * self.history_grid
+    }
+
+    /// Whether `other` has the same weight shapes and differs at most in context settings
+    /// that read existing weights differently (`reason_actions`), so a checkpoint of one can
+    /// start a training phase of the other.
+    pub fn same_weights_as(&self, other: &VlaConfig) -> bool {
+        let mut o = other.clone();
+        o.reason_actions = self.reason_actions;
+        *self == o
     }
 
     /// Checks the shapes fit together.

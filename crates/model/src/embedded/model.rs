@@ -22,7 +22,10 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::checkpoint::LoadedVla;
-use super::prompt::{build_prompt, history_indices, FrameRef, Memory, Task};
+use super::prompt::{
+    action_history_words, action_window, build_prompt, history_indices, prompt_len, FrameRef,
+    Memory, Task,
+};
 use super::trajectory::{PolicyEpisode, RolloutPolicy};
 use super::vision::FrameTokens;
 use crate::error::{ModelError, Result};
@@ -61,6 +64,11 @@ struct Slot {
     current: Option<Tensor>,
     obs_features: Vec<f32>,
     memory: Memory,
+    /// The [`action_history_words`] ids of the executed actions, oldest first.
+    executed: Vec<Vec<u32>>,
+    /// The latest action text's history ids at the current decision (the last act before
+    /// the next frame is the one executed: act -> reason -> act re-decides).
+    pending: Option<Vec<u32>>,
     /// A reasoning call happened since the last act: the next act re-decides at the same
     /// step (the agent's act -> reason -> act), so its frame is already in the history.
     reasoned: bool,
@@ -158,6 +166,36 @@ impl EmbeddedModel {
         Ok(out)
     }
 
+    /// The executed actions a slot's next reasoning call can read (its
+    /// [`action_history_words`], oldest first), for tests and reports.
+    pub fn executed_actions(&self, slot: usize) -> Result<Vec<String>> {
+        let s = self
+            .slots
+            .get(slot)
+            .ok_or_else(|| ModelError::Tensor(format!("no slot {slot}")))?;
+        s.executed
+            .iter()
+            .map(|ids| self.net.tokenizer.decode(ids))
+            .collect()
+    }
+
+    /// Records `text` as the action a slot executes at its current decision, in place of the
+    /// one it generated: for a controller that overrides the model (a robot's safety stop,
+    /// teleoperation), so that later reasoning calls read what was done. `None` words
+    /// ("stop", no movement) record nothing.
+    pub fn set_executed_action(&mut self, slot: usize, text: &str) -> Result<()> {
+        let ids = match action_history_words(text) {
+            Some(w) => Some(self.net.tokenizer.encode(&w)?),
+            None => None,
+        };
+        let s = self
+            .slots
+            .get_mut(slot)
+            .ok_or_else(|| ModelError::Tensor(format!("no slot {slot}")))?;
+        s.pending = ids;
+        Ok(())
+    }
+
     /// Puts a given reasoning text into a slot's memory in place of a generated one, exactly
     /// where [`NavModel::reason`] would put its own (the next `act` re-decides at the same
     /// step with it in context). For the oracle-reasoning diagnostic
@@ -189,6 +227,10 @@ impl EmbeddedModel {
 
     /// Encodes a frame and appends it to the slot's history as the newest frame.
     fn push_frame(net: &LoadedVla, slot: &mut Slot, frame: &RgbFrame) -> Result<()> {
+        // A new frame means the pending action was executed.
+        if let Some(ids) = slot.pending.take() {
+            slot.executed.push(ids);
+        }
         let vla = &net.vla;
         let px = vla.vision().pixels(&[frame], vla.device())?;
         let tok = vla.vision().forward(&px)?;
@@ -244,7 +286,18 @@ impl EmbeddedModel {
             frame: 0,
             step: slot.frames.len().saturating_sub(1),
         };
-        let prompt = build_prompt(special, &slot.instruction, &slot.memory, &refs, now, task);
+        let memory = slot.memory.tokens(special);
+        let fixed = prompt_len(cfg, slot.instruction.len(), memory.len(), refs.len());
+        let actions = action_window(cfg, task, fixed, &slot.executed);
+        let prompt = build_prompt(
+            special,
+            &slot.instruction,
+            &slot.memory,
+            &actions,
+            &refs,
+            now,
+            task,
+        );
         let frames = FrameTokens {
             current,
             history: hist_tokens,
@@ -425,6 +478,8 @@ impl NavModel for EmbeddedModel {
                 current: None,
                 obs_features: vec![0.0; cfg.d_model],
                 memory: Memory::default(),
+                executed: Vec::new(),
+                pending: None,
                 reasoned: false,
                 rng: ChaCha8Rng::seed_from_u64(e.seed),
                 active: true,
@@ -448,6 +503,11 @@ impl NavModel for EmbeddedModel {
             let (ids, logits) = Self::call(net, gen, slot, Task::Act)?;
             let text = net.tokenizer.decode(&ids)?;
             let parsed = parse_action(&text, parser);
+            // What a failed parse leaves unexecuted is not history.
+            slot.pending = match action_history_words(&text) {
+                Some(w) if !parsed.failed => Some(net.tokenizer.encode(&w)?),
+                _ => None,
+            };
             let dists: Vec<Vec<f32>> = logits.into_iter().take(ids.len().max(1)).collect();
             Ok(ActOutput {
                 actions: if parsed.failed {
@@ -499,6 +559,8 @@ impl NavModel for EmbeddedModel {
             if let Some(s) = self.slots.get_mut(i) {
                 // Drop the cached tensors; the slot is reused only after `begin`.
                 s.frames.clear();
+                s.executed.clear();
+                s.pending = None;
                 s.current = None;
                 s.active = false;
             }

@@ -38,7 +38,10 @@ use serde::{Deserialize, Serialize};
 use super::checkpoint::{init_random, load_checkpoint, save_checkpoint, LoadedVla, WEIGHTS_FILE};
 use super::config::VlaConfig;
 use super::model::EmbeddedPolicy;
-use super::prompt::{build_prompt, history_indices, FrameRef, Memory, Task};
+use super::prompt::{
+    action_history_words, action_window, build_prompt, history_indices, prompt_len, FrameRef,
+    Memory, Task,
+};
 use super::tokenizer::VlaTokenizer;
 use super::trajectory::{rollouts, RolloutPolicy, RolloutSource, Trajectory, TrajectoryConfig};
 use super::vision::{AuxTargets, AUX_CLASSES};
@@ -264,6 +267,9 @@ struct TokTrajectory {
     instruction: Vec<u32>,
     /// Per decision: pose index, action ids, oracle ids per mode (ReasoningMode::ALL order).
     decisions: Vec<(usize, Vec<u32>, [Vec<u32>; 4])>,
+    /// The [`action_history_words`] ids of the executed macros of the decisions before
+    /// each decision (what a reasoning call there reads; entry `j` holds decisions `< j`).
+    executed: Vec<Vec<Vec<u32>>>,
 }
 
 fn tokenize_trajectory(
@@ -274,14 +280,21 @@ fn tokenize_trajectory(
     let mut instruction = tok.encode(&t.instruction)?;
     instruction.truncate(max_instr);
     let mut decisions = Vec::with_capacity(t.decisions.len());
+    let mut executed = Vec::with_capacity(t.decisions.len());
+    let mut so_far: Vec<Vec<u32>> = Vec::new();
     for d in &t.decisions {
         let texts = ReasoningMode::ALL.map(|m| tok.encode(d.oracle.get(m)));
         let [a, b, c, e] = texts;
         decisions.push((d.pose_index, tok.encode(&d.action_text)?, [a?, b?, c?, e?]));
+        executed.push(so_far.clone());
+        if let Some(w) = action_history_words(&d.executed_text) {
+            so_far.push(tok.encode(&w)?);
+        }
     }
     Ok(TokTrajectory {
         instruction,
         decisions,
+        executed,
     })
 }
 
@@ -454,7 +467,14 @@ fn build_batch(
                 frame: frame_at(p),
                 step: p,
             };
-            build_prompt(&special, &tt.instruction, mem, &hist, cur, task)
+            let fixed = prompt_len(
+                vcfg,
+                tt.instruction.len(),
+                mem.tokens(&special).len(),
+                hist.len(),
+            );
+            let actions = action_window(vcfg, task, fixed, &tt.executed[j]);
+            build_prompt(&special, &tt.instruction, mem, &actions, &hist, cur, task)
         };
         let mut order: Vec<usize> = (0..n).collect();
         order.shuffle(rng);
@@ -732,13 +752,15 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
         });
         let net = match &cfg.init_from {
             Some(dir) => {
-                let net = load_checkpoint(dir)?;
-                if net.config.model != cfg.model {
+                let mut net = load_checkpoint(dir)?;
+                if !net.config.model.same_weights_as(&cfg.model) {
                     return Err(file_err(
                         dir,
                         "init_from: its architecture differs from the config's [model]",
                     ));
                 }
+                // Context settings (reason_actions) may change between phases.
+                net.set_context(&cfg.model)?;
                 net
             }
             None => {
@@ -972,6 +994,61 @@ mod tests {
     use adanav_sim::housegen::generate_house;
     use adanav_sim::render::Renderer;
     use adanav_sim::Pose;
+
+    #[test]
+    fn each_decision_reads_the_executed_macros_before_it() {
+        use super::super::oracle::OracleTexts;
+        use super::super::trajectory::{Decision, Executor};
+        let executed = [
+            "move forward 75 cm",
+            "turn left 30 degrees",
+            "move forward 25 cm",
+            "stop",
+        ];
+        let decisions: Vec<Decision> = executed
+            .iter()
+            .enumerate()
+            .map(|(i, e)| Decision {
+                pose_index: i,
+                // The label differs from what was executed (a perturbation).
+                action_text: "turn right 15 degrees".into(),
+                executed_text: e.to_string(),
+                executor: Executor::Noise,
+                oracle: OracleTexts {
+                    description: String::new(),
+                    summary: String::new(),
+                    error_correction: String::new(),
+                    generic: String::new(),
+                },
+            })
+            .collect();
+        let t = Trajectory {
+            episode_index: 0,
+            episode_id: "e".into(),
+            instruction: "walk forward .".into(),
+            poses: Vec::new(),
+            decisions,
+            pose_labels: Vec::new(),
+            noise: 0.0,
+            policy_share: 0.0,
+            success: false,
+        };
+        let words = executed
+            .iter()
+            .chain(std::iter::once(&"turn right 15 degrees"))
+            .chain(std::iter::once(&"walk forward ."));
+        let tok = VlaTokenizer::build(words.copied()).unwrap();
+        let tt = tokenize_trajectory(&tok, &t, 160).unwrap();
+        let text = |j: usize| -> Vec<String> {
+            tt.executed[j]
+                .iter()
+                .map(|ids| tok.decode(ids).unwrap())
+                .collect()
+        };
+        assert!(text(0).is_empty());
+        assert_eq!(text(1), vec!["forward 75"]);
+        assert_eq!(text(3), vec!["forward 75", "left 30", "forward 25"]);
+    }
 
     #[test]
     fn off_track_share_draws_error_corrections_from_off_track_decisions() {

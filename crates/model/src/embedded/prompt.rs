@@ -9,6 +9,12 @@
 //! The reasoning memory holds the latest text of each mode, in the fixed mode order
 //! (AdaNav's reasoning r_<=t persists in the context; keeping one text per mode bounds the
 //! context the way a VLM's window does).
+//!
+//! A reasoning call of a checkpoint with `reason_actions > 0` also reads the agent's own
+//! last executed action texts, two words each ("forward 75 left 30 ..."), after the
+//! memory: its own generated text, like a VLM's earlier answers in its chat context. A
+//! summary of which instruction parts are done depends on the way travelled, which eight
+//! frames sampled over the episode show poorly.
 
 use adanav_eval::ReasoningMode;
 
@@ -102,6 +108,57 @@ pub fn history_indices(cfg: &VlaConfig, task: Task, n_prev: usize) -> Vec<usize>
     }
 }
 
+/// The two words an executed action text contributes to a reasoning call's action
+/// history: "forward N" or "left|right N" from a NaVILA action text ("move forward 75 cm",
+/// "turn left 30 degrees"); `None` for "stop" and for text naming no movement (nothing was
+/// executed). The same function reads the expert's executed texts in pretraining and the
+/// model's own generated texts at inference, so both see one format.
+pub fn action_history_words(text: &str) -> Option<String> {
+    let words: Vec<&str> = text.split_whitespace().collect();
+    let k = words
+        .iter()
+        .position(|w| matches!(*w, "forward" | "left" | "right"))?;
+    let amount = words[k + 1..]
+        .iter()
+        .find(|w| !w.is_empty() && w.chars().all(|c| c.is_ascii_digit()))?;
+    Some(format!("{} {amount}", words[k]))
+}
+
+/// Positions of a prompt without an action history (see [`build_prompt`]).
+pub fn prompt_len(cfg: &VlaConfig, instruction: usize, memory: usize, history: usize) -> usize {
+    // <bos> instruction <mem> memory <hist> history-frames <img> current-frame <task>
+    1 + instruction + 1 + memory + 1 + history * cfg.history_tokens() + 1 + cfg.current_tokens() + 1
+}
+
+/// The action-history tokens of a reasoning call: the last `reason_actions` entries of
+/// `executed` (each an action's [`action_history_words`] ids, oldest first), fewer when
+/// the prompt of `fixed_len` positions plus a full reasoning text would otherwise pass
+/// `max_seq` (the oldest go first). Empty for action calls and `reason_actions = 0`.
+pub fn action_window(
+    cfg: &VlaConfig,
+    task: Task,
+    fixed_len: usize,
+    executed: &[Vec<u32>],
+) -> Vec<u32> {
+    if cfg.reason_actions == 0 || matches!(task, Task::Act) || executed.is_empty() {
+        return Vec::new();
+    }
+    // One position for the <act> tag that opens the block.
+    let mut room = cfg
+        .max_seq
+        .saturating_sub(fixed_len + cfg.max_reason_tokens + 1);
+    let mut start = executed.len();
+    while start > 0 && executed.len() - start < cfg.reason_actions {
+        let n = executed[start - 1].len();
+        if n > room {
+            break;
+        }
+        room -= n;
+        start -= 1;
+    }
+    executed[start..].concat()
+}
+
 /// A frame reference of a prompt: its index in the call's frame batch and its env step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct FrameRef {
@@ -111,12 +168,14 @@ pub struct FrameRef {
     pub step: usize,
 }
 
-/// The prompt of one call: instruction, memory, history frames (oldest first), current
-/// frame, task token.
+/// The prompt of one call: instruction, memory, the action history (`actions`, from
+/// [`action_window`]; after an `<act>` tag, absent when empty), history frames (oldest
+/// first), current frame, task token.
 pub fn build_prompt(
     special: &SpecialIds,
     instruction: &[u32],
     memory: &Memory,
+    actions: &[u32],
     history: &[FrameRef],
     current: FrameRef,
     task: Task,
@@ -126,6 +185,10 @@ pub fn build_prompt(
     head.extend_from_slice(instruction);
     head.push(special.mem);
     head.extend(memory.tokens(special));
+    if !actions.is_empty() {
+        head.push(special.act);
+        head.extend_from_slice(actions);
+    }
     head.push(special.hist);
     let mut seq = vec![Piece::Text(head)];
     let n = history.len();
@@ -167,5 +230,78 @@ mod tests {
             history_indices(&cfg, Task::Reason(ReasoningMode::Summary), 5),
             vec![0, 1, 2, 3, 4]
         );
+    }
+
+    #[test]
+    fn action_history_words_keep_direction_and_amount() {
+        assert_eq!(
+            action_history_words("move forward 75 cm").as_deref(),
+            Some("forward 75")
+        );
+        assert_eq!(
+            action_history_words("turn left 30 degrees").as_deref(),
+            Some("left 30")
+        );
+        assert_eq!(
+            action_history_words("turn right 15 degrees").as_deref(),
+            Some("right 15")
+        );
+        assert_eq!(action_history_words("stop"), None);
+        assert_eq!(action_history_words("move forward"), None);
+        assert_eq!(action_history_words(""), None);
+    }
+
+    #[test]
+    fn action_window_keeps_the_latest_entries_that_fit() {
+        let mut cfg = VlaConfig {
+            reason_actions: 3,
+            max_seq: 100,
+            max_reason_tokens: 10,
+            ..VlaConfig::default()
+        };
+        let executed: Vec<Vec<u32>> = (0..5).map(|i| vec![i, 100 + i]).collect();
+        let reason = Task::Reason(ReasoningMode::Summary);
+        assert_eq!(
+            action_window(&cfg, reason, 20, &executed),
+            vec![2, 102, 3, 103, 4, 104]
+        );
+        assert!(action_window(&cfg, Task::Act, 20, &executed).is_empty());
+        // 100 - (85 + 10 + 1) = 4 positions: two entries.
+        assert_eq!(
+            action_window(&cfg, reason, 85, &executed),
+            vec![3, 103, 4, 104]
+        );
+        assert!(action_window(&cfg, reason, 95, &executed).is_empty());
+        cfg.reason_actions = 0;
+        assert!(action_window(&cfg, reason, 20, &executed).is_empty());
+    }
+
+    #[test]
+    fn the_action_history_sits_between_memory_and_frames() {
+        let special = SpecialIds {
+            pad: 0,
+            unk: 1,
+            bos: 2,
+            eos: 3,
+            mem: 4,
+            hist: 5,
+            img: 6,
+            act: 7,
+            modes: [8, 9, 10, 11],
+        };
+        let cur = FrameRef { frame: 0, step: 0 };
+        let task = Task::Reason(ReasoningMode::Summary);
+        let with = build_prompt(
+            &special,
+            &[20],
+            &Memory::default(),
+            &[30, 31],
+            &[],
+            cur,
+            task,
+        );
+        assert_eq!(with[0], Piece::Text(vec![2, 20, 4, 7, 30, 31, 5]));
+        let without = build_prompt(&special, &[20], &Memory::default(), &[], &[], cur, task);
+        assert_eq!(without[0], Piece::Text(vec![2, 20, 4, 5]));
     }
 }

@@ -110,7 +110,12 @@ impl Vla {
         })
     }
 
-    /// The configuration.
+    /// Replaces the context settings (the caller checked the weight shapes agree).
+    pub(crate) fn set_config(&mut self, cfg: VlaConfig) {
+        self.cfg = cfg;
+    }
+
+    /// The architecture and context settings.
     pub fn config(&self) -> &VlaConfig {
         &self.cfg
     }
