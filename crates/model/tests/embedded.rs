@@ -182,6 +182,185 @@ fn cached_generation_equals_full_recomputation() {
 }
 
 #[test]
+fn the_copy_head_mixes_in_the_instruction_and_decodes_as_it_trains() {
+    use adanav_model::embedded::vla::{CopySpan, Piece};
+    let tok = VlaTokenizer::build(CORPUS.iter().copied()).unwrap();
+    let cfg = VlaConfig {
+        copy_head: true,
+        ..VlaConfig::tiny()
+    };
+    let net = init_random(&cfg, tok, 5, serde_json::Value::Null).unwrap();
+    let special = *net.tokenizer.special();
+    let vla = &net.vla;
+    let frame = test_frame(32, 32, 9);
+    let px = vla.vision().pixels(&[&frame], vla.device()).unwrap();
+    let ft = vla.vision().forward(&px).unwrap();
+    let instr = net.tokenizer.encode("walk past the red sofa").unwrap();
+    let prompt = build_prompt(
+        &special,
+        &instr,
+        &Memory::default(),
+        &[],
+        &[],
+        FrameRef { frame: 0, step: 0 },
+        Task::Reason(ReasoningMode::Summary),
+    );
+    let span = CopySpan {
+        start: 1,
+        ids: &instr,
+    };
+    let eos = special.eos;
+    // Force 6 tokens (never EOS) so several cached steps run.
+    let mut pick = |l: &[f32]| {
+        let mut best = 0usize;
+        for (i, &x) in l.iter().enumerate() {
+            if i as u32 != eos && x > l[best] {
+                best = i;
+            }
+        }
+        if best as u32 == eos {
+            best = 4;
+        }
+        best as u32
+    };
+    let (ids, logp) = vla
+        .generate_copy(&prompt, Some(&ft), eos, 6, &mut pick, Some(span))
+        .unwrap();
+    assert_eq!(ids.len(), 6);
+    for l in &logp {
+        let total: f32 = l.iter().map(|x| x.exp()).sum();
+        assert!((total - 1.0).abs() < 1e-4, "mixture sums to {total}");
+    }
+    // The copy mixture differs from the vocabulary softmax alone.
+    let (_, plain) = vla.generate(&prompt, Some(&ft), eos, 1, &mut pick).unwrap();
+    let lse = |l: &[f32]| {
+        let m = l.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        m + l.iter().map(|x| (x - m).exp()).sum::<f32>().ln()
+    };
+    let z = lse(&plain[0]);
+    let diff = plain[0]
+        .iter()
+        .zip(&logp[0])
+        .map(|(a, b)| ((a - z) - b).abs())
+        .fold(0f32, f32::max);
+    assert!(diff > 1e-3, "the copy head changed nothing");
+    // Teacher forcing scores the generated tokens exactly as decoding did.
+    let start = vla.seq_len(&prompt);
+    let mut seq = prompt.clone();
+    seq.push(Piece::Text(ids.clone()));
+    let targets: Vec<(usize, u32)> = ids
+        .iter()
+        .enumerate()
+        .map(|(k, &id)| (start - 1 + k, id))
+        .collect();
+    let (loss, _) = vla
+        .loss_copy(
+            &[seq],
+            &[targets],
+            &[1.0],
+            Some(&ft),
+            special.pad,
+            None,
+            Some(&[Some(span)]),
+        )
+        .unwrap();
+    let decoded: f32 = -ids
+        .iter()
+        .zip(&logp)
+        .map(|(&id, l)| l[id as usize])
+        .sum::<f32>()
+        / ids.len() as f32;
+    let trained = loss.to_scalar::<f32>().unwrap();
+    assert!(
+        (decoded - trained).abs() < 1e-4,
+        "decoding {decoded} vs teacher forcing {trained}"
+    );
+    // With the gate closed, all mass sits on the instruction's words.
+    {
+        let data = net.varmap.data().lock().unwrap();
+        let bias = data.get("copy.gate.bias").unwrap();
+        bias.set(&(bias.as_tensor().ones_like().unwrap() * -30.0).unwrap())
+            .unwrap();
+    }
+    let (_, copied) = vla
+        .generate_copy(&prompt, Some(&ft), eos, 1, &mut pick, Some(span))
+        .unwrap();
+    let mut words = instr.clone();
+    words.sort_unstable();
+    words.dedup();
+    let on_instruction: f32 = words.iter().map(|&w| copied[0][w as usize].exp()).sum();
+    assert!(on_instruction > 0.999, "{on_instruction}");
+}
+
+#[test]
+fn a_checkpoint_without_a_copy_head_starts_a_phase_with_one() {
+    use adanav_model::embedded::checkpoint::load_checkpoint_as;
+    let dir = tempfile::tempdir().unwrap();
+    save_checkpoint(dir.path(), &tiny(6)).unwrap();
+    let base = load_checkpoint(dir.path()).unwrap();
+    let want = VlaConfig {
+        copy_head: true,
+        reason_actions: 8,
+        ..base.config.model.clone()
+    };
+    let net = load_checkpoint_as(dir.path(), Some(&want)).unwrap();
+    assert_eq!(net.config.model, want);
+    assert_eq!(net.vla.config(), &want);
+    let data = net.varmap.data().lock().unwrap();
+    let gate = data
+        .get("copy.gate.bias")
+        .unwrap()
+        .as_tensor()
+        .to_vec1::<f32>()
+        .unwrap();
+    assert_eq!(gate, vec![2.0]);
+    let q = data.get("copy.query.weight").unwrap().as_tensor();
+    assert_eq!(
+        q.abs()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap(),
+        0.0
+    );
+    // The other weights are the checkpoint's.
+    let old = base.varmap.data().lock().unwrap();
+    let same = |name: &str| {
+        let a = old
+            .get(name)
+            .unwrap()
+            .as_tensor()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let b = data
+            .get(name)
+            .unwrap()
+            .as_tensor()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        a == b
+    };
+    assert!(same("tok_emb") && same("pos_emb"));
+    // Other weight shapes are refused, naming the file.
+    let wider = VlaConfig {
+        d_model: 32,
+        ..want.clone()
+    };
+    let err = load_checkpoint_as(dir.path(), Some(&wider))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("config.json") && err.contains("architecture"),
+        "{err}"
+    );
+}
+
+#[test]
 fn reasoning_text_enters_the_context_and_changes_the_action_distribution() {
     let frame = test_frame(32, 32, 5);
     let mut model = EmbeddedModel::new(
@@ -356,8 +535,9 @@ fn pretrain_runs_resumes_exactly_and_loads() {
     let data = train_set(3);
     let mut model = VlaConfig::tiny();
     model.image_width = 32;
-    // Reasoning examples read the executed actions too.
+    // Reasoning examples read the executed actions too, and may copy.
     model.reason_actions = 4;
+    model.copy_head = true;
     let cfg = PretrainConfig {
         episodes: data.path().join("r2r/train/train.json.gz"),
         model,

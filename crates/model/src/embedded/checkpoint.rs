@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::VlaConfig;
 use super::tokenizer::VlaTokenizer;
-use super::vla::Vla;
+use super::vla::{Vla, COPY_HEAD_PREFIX};
 use crate::error::{ModelError, Result};
 
 /// Weights file of a checkpoint.
@@ -166,6 +166,24 @@ fn is_training_head(name: &str) -> bool {
 /// Reads a checkpoint directory. Errors name the file and say what is wrong. Checkpoints
 /// without the pretraining-only auxiliary heads load with those heads at zero.
 pub fn load_checkpoint(dir: &Path) -> Result<LoadedVla> {
+    load_checkpoint_as(dir, None)
+}
+
+/// The copy head's starting weights, for a checkpoint made without one: the query at zero
+/// (uniform attention over the instruction) and the gate at sigmoid(2) = 0.88 towards the
+/// trained vocabulary head, so the phase starts from the checkpoint's own behaviour.
+fn copy_head_init(name: &str, like: &Tensor) -> candle_core::Result<Tensor> {
+    if name == "copy.gate.bias" {
+        like.ones_like()? * 2.0
+    } else {
+        like.zeros_like()
+    }
+}
+
+/// Reads a checkpoint directory as architecture `model` when given: the weights must
+/// match except where `model` adds a copy head (see [`VlaConfig::can_start_from`]), whose
+/// weights get a fixed initialisation. For `init_from` of a training phase.
+pub fn load_checkpoint_as(dir: &Path, model: Option<&VlaConfig>) -> Result<LoadedVla> {
     let cfg_path = dir.join(CONFIG_FILE);
     let text = std::fs::read_to_string(&cfg_path).map_err(|e| {
         ck_err(
@@ -173,8 +191,22 @@ pub fn load_checkpoint(dir: &Path) -> Result<LoadedVla> {
             format!("cannot read ({e}); is this an embedded-model checkpoint directory (made by `adanav pretrain`)?"),
         )
     })?;
-    let config: CheckpointConfig =
+    let mut config: CheckpointConfig =
         serde_json::from_str(&text).map_err(|e| ck_err(&cfg_path, format!("bad config: {e}")))?;
+    let adds_copy_head = match model {
+        Some(m) => {
+            if !m.can_start_from(&config.model) {
+                return Err(ck_err(
+                    &cfg_path,
+                    "its architecture differs from the one asked for (only context settings and an added copy head may differ)",
+                ));
+            }
+            let adds = m.copy_head && !config.model.copy_head;
+            config.model = m.clone();
+            adds
+        }
+        None => false,
+    };
     let tokenizer = VlaTokenizer::load(&dir.join(TOKENIZER_FILE))?;
     let varmap = VarMap::new();
     let vla = Vla::new(&config.model, tokenizer.vocab_size(), &varmap, &Device::Cpu)?;
@@ -206,6 +238,12 @@ pub fn load_checkpoint(dir: &Path) -> Result<LoadedVla> {
                 }
                 // Pretraining-only heads of checkpoints made before they existed: inference
                 // never reads them; zeros keep a later `init_from` run deterministic.
+                None if adds_copy_head && name.starts_with(COPY_HEAD_PREFIX) => {
+                    var.set(
+                        &copy_head_init(name, var.as_tensor()).map_err(|e| ck_err(&weights, e))?,
+                    )
+                    .map_err(|e| ck_err(&weights, e))?;
+                }
                 None if is_training_head(name) => {
                     var.set(
                         &var.as_tensor()

@@ -47,6 +47,12 @@ pub struct VlaConfig {
     /// words each ("forward 75", "left 30"), after the memory (0: none, the layout of
     /// checkpoints before this field; default 0). A context setting, not a weight shape.
     pub reason_actions: usize,
+    /// A copy head on reasoning calls (a pointer-generator, See et al. 2017): each reasoning
+    /// token's distribution mixes the vocabulary softmax with attention over the
+    /// instruction's tokens, so a summary can name the active clause word for word. Action
+    /// calls never copy (their entropy stays the vocabulary softmax's). Adds weights;
+    /// default false.
+    pub copy_head: bool,
     /// Most tokens an action text may decode, EOS included (default 6).
     pub max_action_tokens: usize,
     /// Most tokens a reasoning text may decode, EOS included (default 48).
@@ -73,6 +79,7 @@ impl Default for VlaConfig {
             action_history: 4,
             reason_history: 8,
             reason_actions: 0,
+            copy_head: false,
             max_action_tokens: 6,
             max_reason_tokens: 48,
             max_instruction_tokens: 160,
@@ -110,11 +117,22 @@ impl VlaConfig {
     }
 
     /// Whether `other` has the same weight shapes and differs at most in context settings
-    /// that read existing weights differently (`reason_actions`), so a checkpoint of one can
-    /// start a training phase of the other.
+    /// that read existing weights differently (`reason_actions`).
     pub fn same_weights_as(&self, other: &VlaConfig) -> bool {
         let mut o = other.clone();
         o.reason_actions = self.reason_actions;
+        *self == o
+    }
+
+    /// Whether a checkpoint of architecture `from` can start a training phase of this one:
+    /// the same weights, except context settings and a copy head this one adds (its weights
+    /// start at a fixed initialisation).
+    pub fn can_start_from(&self, from: &VlaConfig) -> bool {
+        let mut o = from.clone();
+        o.reason_actions = self.reason_actions;
+        if self.copy_head {
+            o.copy_head = true;
+        }
         *self == o
     }
 

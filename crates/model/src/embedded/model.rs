@@ -24,10 +24,11 @@ use serde::{Deserialize, Serialize};
 use super::checkpoint::LoadedVla;
 use super::prompt::{
     action_history_words, action_window, build_prompt, history_indices, prompt_len, FrameRef,
-    Memory, Task,
+    Memory, Task, INSTRUCTION_START,
 };
 use super::trajectory::{PolicyEpisode, RolloutPolicy};
 use super::vision::FrameTokens;
+use super::vla::CopySpan;
 use crate::error::{ModelError, Result};
 use crate::parse::{parse_action, ParserConfig};
 use crate::sim_env::RgbFrame;
@@ -315,7 +316,12 @@ impl EmbeddedModel {
                 sample(logits, temperature, rng)
             }
         };
-        vla.generate(&prompt, Some(&frames), special.eos, max, &mut pick)
+        // Reasoning calls may copy from the instruction.
+        let copy = matches!(task, Task::Reason(_)).then_some(CopySpan {
+            start: INSTRUCTION_START,
+            ids: &slot.instruction,
+        });
+        vla.generate_copy(&prompt, Some(&frames), special.eos, max, &mut pick, copy)
     }
 }
 

@@ -35,17 +35,19 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::checkpoint::{init_random, load_checkpoint, save_checkpoint, LoadedVla, WEIGHTS_FILE};
+use super::checkpoint::{
+    init_random, load_checkpoint, load_checkpoint_as, save_checkpoint, LoadedVla, WEIGHTS_FILE,
+};
 use super::config::VlaConfig;
 use super::model::EmbeddedPolicy;
 use super::prompt::{
     action_history_words, action_window, build_prompt, history_indices, prompt_len, FrameRef,
-    Memory, Task,
+    Memory, Task, INSTRUCTION_START,
 };
 use super::tokenizer::VlaTokenizer;
 use super::trajectory::{rollouts, RolloutPolicy, RolloutSource, Trajectory, TrajectoryConfig};
 use super::vision::{AuxTargets, AUX_CLASSES};
-use super::vla::{Piece, Sequence};
+use super::vla::{CopySpan, Piece, Sequence};
 use crate::error::{ModelError, Result};
 use crate::sim_env::RgbFrame;
 use adanav_sim::house::{ColorName, RoomKind};
@@ -373,6 +375,9 @@ struct Batch {
     aux: AuxTargets,
     act: Examples,
     reason: Examples,
+    /// Per reasoning example: the index of its trajectory, whose instruction is the copy
+    /// head's source.
+    reason_traj: Vec<usize>,
 }
 
 fn with_targets(net: &LoadedVla, mut seq: Sequence, out: &[u32]) -> (Sequence, Vec<(usize, u32)>) {
@@ -439,6 +444,7 @@ fn build_batch(
     let mut wanted: Vec<(usize, usize)> = Vec::new();
     let mut act: Examples = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut reason: Examples = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut reason_traj = Vec::new();
     for &ti in members {
         let tt = &toks[ti];
         let n = tt.decisions.len();
@@ -517,6 +523,7 @@ fn build_batch(
             reason.0.push(s);
             reason.1.push(tg);
             reason.2.push(1.0);
+            reason_traj.push(ti);
         }
     }
     let mut frames = Vec::with_capacity(wanted.len());
@@ -559,6 +566,7 @@ fn build_batch(
         aux,
         act,
         reason,
+        reason_traj,
     })
 }
 
@@ -752,16 +760,10 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
         });
         let net = match &cfg.init_from {
             Some(dir) => {
-                let mut net = load_checkpoint(dir)?;
-                if !net.config.model.same_weights_as(&cfg.model) {
-                    return Err(file_err(
-                        dir,
-                        "init_from: its architecture differs from the config's [model]",
-                    ));
-                }
-                // Context settings (reason_actions) may change between phases.
-                net.set_context(&cfg.model)?;
-                net
+                // Context settings (reason_actions) may change between phases, and a
+                // copy head may be added.
+                load_checkpoint_as(dir, Some(&cfg.model))
+                    .map_err(|e| file_err(dir, format!("init_from: {e} (the config's [model])")))?
             }
             None => {
                 let tok = VlaTokenizer::build(texts)?;
@@ -886,13 +888,25 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
         let mut terms = vec![la];
         let mut frame_terms: Vec<Tensor> = aux_a.into_iter().collect();
         if !batch.reason.0.is_empty() {
-            let (lr_, aux_r) = net.vla.loss_with_frame_actions(
+            // Reasoning texts may copy from their instruction (with a copy head).
+            let spans: Vec<Option<CopySpan>> = batch
+                .reason_traj
+                .iter()
+                .map(|&ti| {
+                    Some(CopySpan {
+                        start: INSTRUCTION_START,
+                        ids: &toks[ti].instruction,
+                    })
+                })
+                .collect();
+            let (lr_, aux_r) = net.vla.loss_copy(
                 &batch.reason.0,
                 &batch.reason.1,
                 &batch.reason.2,
                 Some(&ft),
                 pad,
                 fa_on.then_some(batch.reason.3.as_slice()),
+                Some(&spans),
             )?;
             lr_v = lr_.to_scalar::<f32>()? as f64;
             terms.push((lr_ * cfg.reason_loss_weight)?);

@@ -168,6 +168,10 @@ pub struct FrameRef {
     pub step: usize,
 }
 
+/// Position of the instruction's first token in every prompt (right after `<bos>`): the
+/// copy head's source.
+pub const INSTRUCTION_START: usize = 1;
+
 /// The prompt of one call: instruction, memory, the action history (`actions`, from
 /// [`action_window`]; after an `<act>` tag, absent when empty), history frames (oldest
 /// first), current frame, task token.

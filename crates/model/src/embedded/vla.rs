@@ -11,6 +11,12 @@
 //! embedding of its frame's time bucket (env step / 4) and history tokens that of their
 //! recency slot (0 = most recent). The same layout serves training (teacher forcing over a
 //! padded batch) and inference (prefill, then cached decoding).
+//!
+//! With `copy_head`, a reasoning token's distribution is a pointer-generator mixture (See
+//! et al. 2017, Eq. 9): `p(w) = g p_vocab(w) + (1 - g) sum_{i: x_i = w} a_i`, where `a` is
+//! an attention of the token's hidden state over the final hidden states of the
+//! instruction's tokens `x_i` and `g = sigmoid(w_g . h)`. Training ([`CopySpan`] in the
+//! loss) and decoding ([`Vla::generate_copy`]) compute the same mixture.
 
 use candle_core::{DType, Device, IndexOp, Tensor, D};
 use candle_nn::{VarBuilder, VarMap};
@@ -56,6 +62,26 @@ pub enum Piece {
 /// A sequence as pieces.
 pub type Sequence = Vec<Piece>;
 
+/// Where a sequence's copy source lies: `ids` at positions `start..start + ids.len()`
+/// (the instruction, right after `<bos>`).
+#[derive(Debug, Clone, Copy)]
+pub struct CopySpan<'a> {
+    /// Position of the first source token.
+    pub start: usize,
+    /// The source token ids.
+    pub ids: &'a [u32],
+}
+
+/// The copy head's layers: the attention query and the generate-or-copy gate.
+#[derive(Debug)]
+struct CopyHead {
+    query: Dense,
+    gate: Dense,
+}
+
+/// Variable-name prefix of the copy head.
+pub const COPY_HEAD_PREFIX: &str = "copy.";
+
 /// The network.
 #[derive(Debug)]
 pub struct Vla {
@@ -70,6 +96,7 @@ pub struct Vla {
     /// Auxiliary head: the expert's next primitive from the hidden state at a frame's last
     /// visual token (pretraining only).
     aux_action: Dense,
+    copy: Option<CopyHead>,
     device: Device,
 }
 
@@ -106,6 +133,14 @@ impl Vla {
                 vb.pp("decoder"),
             )?,
             aux_action: Dense::new(d, AUX_ACTIONS, vb.pp("aux_action"))?,
+            copy: if cfg.copy_head {
+                Some(CopyHead {
+                    query: Dense::new(d, d, vb.pp("copy").pp("query"))?,
+                    gate: Dense::new(d, 1, vb.pp("copy").pp("gate"))?,
+                })
+            } else {
+                None
+            },
             device: device.clone(),
         })
     }
@@ -291,15 +326,47 @@ impl Vla {
         max_tokens: usize,
         pick: &mut dyn FnMut(&[f32]) -> u32,
     ) -> Result<(Vec<u32>, Vec<Vec<f32>>)> {
+        self.generate_copy(prompt, frames, eos, max_tokens, pick, None)
+    }
+
+    /// [`Vla::generate`] with the copy head over `copy` when the network has one: each
+    /// returned vector is then the log of the mixture distribution (so a softmax of it is
+    /// the distribution the token was picked from). Without a copy head or span it equals
+    /// [`Vla::generate`].
+    pub fn generate_copy(
+        &self,
+        prompt: &Sequence,
+        frames: Option<&FrameTokens>,
+        eos: u32,
+        max_tokens: usize,
+        pick: &mut dyn FnMut(&[f32]) -> u32,
+        copy: Option<CopySpan<'_>>,
+    ) -> Result<(Vec<u32>, Vec<Vec<f32>>)> {
         let mut cache = self.new_cache();
         let x = self.embed(std::slice::from_ref(prompt), frames, eos, 0)?;
         let t = x.dim(1)?;
         let h = self.hidden(&x, Some(&mut cache), false)?;
+        // The copy source's final hidden states, kept for every generated token.
+        let source = match (&self.copy, copy) {
+            (Some(head), Some(span))
+                if !span.ids.is_empty() && span.start + span.ids.len() <= t =>
+            {
+                Some((
+                    head,
+                    h.i((0, span.start..span.start + span.ids.len()))?,
+                    span.ids,
+                ))
+            }
+            _ => None,
+        };
         let mut last = h.i((0, t - 1))?.unsqueeze(0)?;
         let mut out = Vec::new();
         let mut all_logits = Vec::new();
         for _ in 0..max_tokens {
-            let logits = self.logits(&last)?.squeeze(0)?.to_vec1::<f32>()?;
+            let mut logits = self.logits(&last)?.squeeze(0)?.to_vec1::<f32>()?;
+            if let Some((head, keys, ids)) = &source {
+                logits = self.copy_mixture(head, &last, keys, ids, &logits)?;
+            }
             let next = pick(&logits);
             all_logits.push(logits);
             if next == eos {
@@ -315,6 +382,46 @@ impl Vla {
             last = h.i((0, 0))?.unsqueeze(0)?;
         }
         Ok((out, all_logits))
+    }
+
+    /// The log of the copy mixture at one position: `h` `[1, d]`, the source's hidden states
+    /// `keys` `[L, d]` and ids, and the vocabulary logits.
+    fn copy_mixture(
+        &self,
+        head: &CopyHead,
+        h: &Tensor,
+        keys: &Tensor,
+        ids: &[u32],
+        logits: &[f32],
+    ) -> Result<Vec<f32>> {
+        let (attn, gate) = self.copy_attention(head, h, keys)?;
+        let attn = attn.squeeze(0)?.to_vec1::<f32>()?;
+        let g = gate.squeeze(0)?.to_vec1::<f32>()?[0];
+        let m = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let z: f32 = logits.iter().map(|l| (l - m).exp()).sum();
+        let mut p: Vec<f32> = logits.iter().map(|l| g * (l - m).exp() / z).collect();
+        for (a, &id) in attn.iter().zip(ids) {
+            if let Some(slot) = p.get_mut(id as usize) {
+                *slot += (1.0 - g) * a;
+            }
+        }
+        Ok(p.into_iter().map(|x| x.max(1e-30).ln()).collect())
+    }
+
+    /// The copy attention `[n, L]` of hidden rows `h` `[n, d]` over `keys` `[L, d]`, and the
+    /// gate `[n, 1]` (the probability of generating from the vocabulary).
+    fn copy_attention(
+        &self,
+        head: &CopyHead,
+        h: &Tensor,
+        keys: &Tensor,
+    ) -> Result<(Tensor, Tensor)> {
+        let scale = 1.0 / (self.cfg.d_model as f64).sqrt();
+        let q = head.query.forward(h)?;
+        let scores = (q.matmul(&keys.t()?)? * scale)?;
+        let attn = candle_nn::ops::softmax_last_dim(&scores)?;
+        let gate = candle_nn::ops::sigmoid(&head.gate.forward(h)?)?;
+        Ok((attn, gate))
     }
 
     /// Teacher-forced next-token loss over a batch: `seqs[b]` is prompt + target ids (all
@@ -347,6 +454,23 @@ impl Vla {
         frames: Option<&FrameTokens>,
         pad: u32,
         frame_actions: Option<&[Vec<(usize, u32)>]>,
+    ) -> Result<(Tensor, Option<Tensor>)> {
+        self.loss_copy(seqs, targets, weights, frames, pad, frame_actions, None)
+    }
+
+    /// [`Vla::loss_with_frame_actions`] where the targets of sequence `b` are scored by the
+    /// copy mixture over `copy[b]` (when the network has a copy head and the span is given;
+    /// otherwise by the vocabulary softmax).
+    #[allow(clippy::too_many_arguments)]
+    pub fn loss_copy(
+        &self,
+        seqs: &[Sequence],
+        targets: &[Vec<(usize, u32)>],
+        weights: &[f32],
+        frames: Option<&FrameTokens>,
+        pad: u32,
+        frame_actions: Option<&[Vec<(usize, u32)>]>,
+        copy: Option<&[Option<CopySpan<'_>>]>,
     ) -> Result<(Tensor, Option<Tensor>)> {
         let x = self.embed(seqs, frames, pad, 0)?;
         let (b, t, d) = x.dims3()?;
@@ -396,12 +520,60 @@ impl Vla {
         let hr = h.index_select(&Tensor::new(rows.as_slice(), &self.device)?, 0)?;
         let logp = candle_nn::ops::log_softmax(&self.logits(&hr)?, D::Minus1)?;
         let tgt = Tensor::new(ids.as_slice(), &self.device)?.unsqueeze(1)?;
-        let picked = logp.gather(&tgt, 1)?.squeeze(1)?;
+        let mut picked = logp.gather(&tgt, 1)?.squeeze(1)?;
+        if let (Some(head), Some(spans)) = (&self.copy, copy) {
+            picked = self.copy_log_probs(head, &h, t, &hr, &picked, targets, spans)?;
+        }
         let wt = Tensor::new(w.as_slice(), &self.device)?;
         Ok((
             ((picked * wt)?.sum_all()? * (-1.0 / total.max(1e-9) as f64))?,
             aux,
         ))
+    }
+
+    /// The log of the copy mixture at every target row: `h` `[B * t, d]` (all hidden
+    /// states), `hr` `[N, d]` the target rows (sequence by sequence, as `targets` lists
+    /// them), `picked` `[N]` their vocabulary log-probabilities.
+    #[allow(clippy::too_many_arguments)]
+    fn copy_log_probs(
+        &self,
+        head: &CopyHead,
+        h: &Tensor,
+        t: usize,
+        hr: &Tensor,
+        picked: &Tensor,
+        targets: &[Vec<(usize, u32)>],
+        spans: &[Option<CopySpan<'_>>],
+    ) -> Result<Tensor> {
+        let mut parts = Vec::with_capacity(targets.len());
+        let mut off = 0;
+        for (b, tg) in targets.iter().enumerate() {
+            let n = tg.len();
+            if n == 0 {
+                continue;
+            }
+            let vocab_lp = picked.narrow(0, off, n)?;
+            let span = spans.get(b).copied().flatten();
+            match span {
+                Some(sp) if !sp.ids.is_empty() && sp.start + sp.ids.len() <= t => {
+                    let l = sp.ids.len();
+                    let keys = h.narrow(0, b * t + sp.start, l)?;
+                    let (attn, gate) = self.copy_attention(head, &hr.narrow(0, off, n)?, &keys)?;
+                    let mask: Vec<f32> = tg
+                        .iter()
+                        .flat_map(|&(_, id)| sp.ids.iter().map(move |&x| f32::from(x == id)))
+                        .collect();
+                    let mask = Tensor::from_vec(mask, (n, l), &self.device)?;
+                    let p_copy = (attn * mask)?.sum(1)?;
+                    let g = gate.squeeze(1)?;
+                    let p = ((&g * vocab_lp.exp()?)? + ((1.0 - &g)? * p_copy)?)?;
+                    parts.push((p + 1e-12)?.log()?);
+                }
+                _ => parts.push(vocab_lp),
+            }
+            off += n;
+        }
+        Ok(Tensor::cat(&parts, 0)?)
     }
 
     /// Per-row log-softmax of logits (for tests and diagnostics).
