@@ -4,7 +4,8 @@
 //! For every step of a `records.jsonl` that carries a reasoning text, the oracle of that
 //! mode is rebuilt at the decision's pose (the previous step's pose, or the episode start)
 //! from ground truth, exactly as pretraining builds its targets, and compared field by field:
-//! description: the room sentence; summary: the "done k of n" count and the active clause;
+//! description: the room sentence; summary: the "done k of n" count, the active clause, and
+//! whether it names the last (stop) clause where the oracle does (within 3 m of the goal);
 //! error correction: on / off track, and the recovery move when both say off track. Texts
 //! that say something the oracle would never say at that pose are why reasoning can hurt.
 //!
@@ -101,6 +102,9 @@ fn main() -> Result<(), Box<dyn Error>> {
     let mut done_count = Tally::default();
     let mut clause = Tally::default();
     let mut clause_index = Tally::default();
+    let mut done_k = Tally::default();
+    let mut stop_when_near = Tally::default();
+    let mut stop_when_far = Tally::default();
     let mut track = Tally::default();
     let mut says_off_when_on = Tally::default();
     let mut says_on_when_off = Tally::default();
@@ -152,6 +156,19 @@ fn main() -> Result<(), Box<dyn Error>> {
                         let truth =
                             sentence(want, "now :").and_then(|c| nearest_clause(c, &clauses));
                         clause_index.add(said.is_some() && said == truth);
+                        let k = |t: &str| {
+                            sentence(t, "done ")
+                                .and_then(|d| d.split(' ').nth(1).map(str::to_string))
+                        };
+                        done_k.add(k(text).is_some() && k(text) == k(want));
+                        // The oracle names the last (stop) clause only near the goal.
+                        let last = clauses.len().checked_sub(1);
+                        let says_stop = said.is_some() && said == last;
+                        if truth.is_some() && truth == last {
+                            stop_when_near.add(says_stop);
+                        } else {
+                            stop_when_far.add(says_stop);
+                        }
                     }
                     ReasoningMode::ErrorCorrection => {
                         let off = text.contains("off track");
@@ -187,6 +204,9 @@ fn main() -> Result<(), Box<dyn Error>> {
     done_count.show("summary: 'done k of n' equals the oracle's");
     clause.show("summary / generic: active clause equals");
     clause_index.show("summary: names the active clause (word overlap)");
+    done_k.show("summary: the k of 'done k' equals the oracle's");
+    stop_when_near.show("  names the stop clause where the oracle does");
+    stop_when_far.show("  names the stop clause where the oracle does not");
     track.show("error correction: on/off track agrees");
     says_off_when_on.show("  says off track where the oracle says on");
     says_on_when_off.show("  says on track where the oracle says off");
