@@ -48,6 +48,27 @@ fn train_set(episodes: usize) -> tempfile::TempDir {
     data
 }
 
+/// Greedy picking that never ends the text (so several cached decoding steps run).
+fn never_eos(eos: u32) -> impl FnMut(&[f32]) -> u32 {
+    move |l: &[f32]| {
+        let mut best = 0usize;
+        for (i, &x) in l.iter().enumerate() {
+            if i as u32 != eos && x > l[best] {
+                best = i;
+            }
+        }
+        if best as u32 == eos {
+            best = 4;
+        }
+        best as u32
+    }
+}
+
+/// The embedded model over `net` with the default parser and greedy decoding.
+fn model_of(net: adanav_model::embedded::LoadedVla) -> EmbeddedModel {
+    EmbeddedModel::new(net, ParserConfig::default(), GenerationConfig::default())
+}
+
 fn start(id: &str) -> EpisodeStart {
     EpisodeStart {
         episode_id: id.to_string(),
@@ -88,7 +109,7 @@ fn entropy_is_the_exact_softmax_entropy_of_the_generated_tokens() {
         .unwrap()
         .to_vec1::<f32>()
         .unwrap();
-    let mut model = EmbeddedModel::new(net, ParserConfig::default(), GenerationConfig::default());
+    let mut model = model_of(net);
     model.begin(&[start("e")]).unwrap();
     let out = model
         .act(&[ActRequest {
@@ -142,20 +163,8 @@ fn cached_generation_equals_full_recomputation() {
         FrameRef { frame: 0, step: 0 },
         Task::Reason(ReasoningMode::Description),
     );
-    // Force 6 tokens (never EOS) so several cached steps run.
     let eos = special.eos;
-    let mut pick = |l: &[f32]| {
-        let mut best = 0usize;
-        for (i, &x) in l.iter().enumerate() {
-            if i as u32 != eos && x > l[best] {
-                best = i;
-            }
-        }
-        if best as u32 == eos {
-            best = 4;
-        }
-        best as u32
-    };
+    let mut pick = never_eos(eos);
     let (ids, logits) = vla.generate(&prompt, Some(&ft), eos, 6, &mut pick).unwrap();
     assert_eq!(ids.len(), 6);
     // Recompute every step from scratch without a cache.
@@ -210,19 +219,7 @@ fn the_copy_head_mixes_in_the_instruction_and_decodes_as_it_trains() {
         ids: &instr,
     };
     let eos = special.eos;
-    // Force 6 tokens (never EOS) so several cached steps run.
-    let mut pick = |l: &[f32]| {
-        let mut best = 0usize;
-        for (i, &x) in l.iter().enumerate() {
-            if i as u32 != eos && x > l[best] {
-                best = i;
-            }
-        }
-        if best as u32 == eos {
-            best = 4;
-        }
-        best as u32
-    };
+    let mut pick = never_eos(eos);
     let (ids, logp) = vla
         .generate_copy(&prompt, Some(&ft), eos, 6, &mut pick, Some(span))
         .unwrap();
@@ -261,7 +258,7 @@ fn the_copy_head_mixes_in_the_instruction_and_decodes_as_it_trains() {
             Some(&ft),
             special.pad,
             None,
-            Some(&[Some(span)]),
+            Some(&[span]),
         )
         .unwrap();
     let decoded: f32 = -ids
@@ -363,11 +360,7 @@ fn a_checkpoint_without_a_copy_head_starts_a_phase_with_one() {
 #[test]
 fn reasoning_text_enters_the_context_and_changes_the_action_distribution() {
     let frame = test_frame(32, 32, 5);
-    let mut model = EmbeddedModel::new(
-        tiny(3),
-        ParserConfig::default(),
-        GenerationConfig::default(),
-    );
+    let mut model = model_of(tiny(3));
     model.begin(&[start("a"), start("b")]).unwrap();
     let reqs = [
         ActRequest {
@@ -421,7 +414,7 @@ fn reasoning_calls_read_the_executed_action_texts() {
         ..net.config.model.clone()
     };
     net.set_context(&cfg).unwrap();
-    let mut model = EmbeddedModel::new(net, ParserConfig::default(), GenerationConfig::default());
+    let mut model = model_of(net);
     model.begin(&[start("a")]).unwrap();
     let frame = test_frame(32, 32, 5);
     let act = |m: &mut EmbeddedModel| {
@@ -480,8 +473,8 @@ fn checkpoint_round_trip_and_clear_errors() {
     assert_eq!(back.config, net.config);
     assert_eq!(back.tokenizer.vocab_size(), net.tokenizer.vocab_size());
     let frame = test_frame(32, 32, 1);
-    let mut m1 = EmbeddedModel::new(net, ParserConfig::default(), GenerationConfig::default());
-    let mut m2 = EmbeddedModel::new(back, ParserConfig::default(), GenerationConfig::default());
+    let mut m1 = model_of(net);
+    let mut m2 = model_of(back);
     for m in [&mut m1, &mut m2] {
         m.begin(&[start("x")]).unwrap();
     }
@@ -513,11 +506,7 @@ fn checkpoint_round_trip_and_clear_errors() {
         "{e}"
     );
     // A frame of the wrong size is refused with the sizes named.
-    let mut m3 = EmbeddedModel::new(
-        tiny(6),
-        ParserConfig::default(),
-        GenerationConfig::default(),
-    );
+    let mut m3 = model_of(tiny(6));
     m3.begin(&[start("y")]).unwrap();
     let big = test_frame(64, 64, 0);
     let e = m3
@@ -826,11 +815,7 @@ fn oracle_reasoning_puts_the_oracle_text_of_the_pose_in_context() {
 
     // Inserting a text puts exactly it in the memory, and the next act reads it.
     let frame = test_frame(32, 32, 5);
-    let mut model = EmbeddedModel::new(
-        tiny(5),
-        ParserConfig::default(),
-        GenerationConfig::default(),
-    );
+    let mut model = model_of(tiny(5));
     model.begin(&[start("a")]).unwrap();
     let req = [ActRequest {
         slot: 0,

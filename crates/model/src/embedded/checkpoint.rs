@@ -236,14 +236,14 @@ pub fn load_checkpoint_as(dir: &Path, model: Option<&VlaConfig>) -> Result<Loade
                     }
                     var.set(t).map_err(|e| ck_err(&weights, e))?;
                 }
-                // Pretraining-only heads of checkpoints made before they existed: inference
-                // never reads them; zeros keep a later `init_from` run deterministic.
                 None if adds_copy_head && name.starts_with(COPY_HEAD_PREFIX) => {
                     var.set(
                         &copy_head_init(name, var.as_tensor()).map_err(|e| ck_err(&weights, e))?,
                     )
                     .map_err(|e| ck_err(&weights, e))?;
                 }
+                // Pretraining-only heads of checkpoints made before they existed: inference
+                // never reads them; zeros keep a later `init_from` run deterministic.
                 None if is_training_head(name) => {
                     var.set(
                         &var.as_tensor()

@@ -116,24 +116,27 @@ impl VlaConfig {
         self.history_grid * self.history_grid
     }
 
-    /// Whether `other` has the same weight shapes and differs at most in context settings
-    /// that read existing weights differently (`reason_actions`).
+    /// The settings that fix the weights: this config without its context settings
+    /// (`reason_actions`, which reads existing weights differently).
+    fn weight_settings(&self) -> VlaConfig {
+        VlaConfig {
+            reason_actions: 0,
+            ..self.clone()
+        }
+    }
+
+    /// Whether `other` has the same weight shapes and differs at most in context settings.
     pub fn same_weights_as(&self, other: &VlaConfig) -> bool {
-        let mut o = other.clone();
-        o.reason_actions = self.reason_actions;
-        *self == o
+        self.weight_settings() == other.weight_settings()
     }
 
     /// Whether a checkpoint of architecture `from` can start a training phase of this one:
     /// the same weights, except context settings and a copy head this one adds (its weights
     /// start at a fixed initialisation).
     pub fn can_start_from(&self, from: &VlaConfig) -> bool {
-        let mut o = from.clone();
-        o.reason_actions = self.reason_actions;
-        if self.copy_head {
-            o.copy_head = true;
-        }
-        *self == o
+        let mut from = from.weight_settings();
+        from.copy_head |= self.copy_head;
+        self.weight_settings() == from
     }
 
     /// Checks the shapes fit together.

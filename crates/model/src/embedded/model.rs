@@ -23,8 +23,8 @@ use serde::{Deserialize, Serialize};
 
 use super::checkpoint::LoadedVla;
 use super::prompt::{
-    action_history_words, action_window, build_prompt, history_indices, prompt_len, FrameRef,
-    Memory, Task, INSTRUCTION_START,
+    action_history_ids, action_window, build_prompt, history_indices, prompt_len, FrameRef, Memory,
+    Task, INSTRUCTION_START,
 };
 use super::trajectory::{PolicyEpisode, RolloutPolicy};
 use super::vision::FrameTokens;
@@ -65,7 +65,7 @@ struct Slot {
     current: Option<Tensor>,
     obs_features: Vec<f32>,
     memory: Memory,
-    /// The [`action_history_words`] ids of the executed actions, oldest first.
+    /// The [`action_history_ids`] of the executed actions, oldest first.
     executed: Vec<Vec<u32>>,
     /// The latest action text's history ids at the current decision (the last act before
     /// the next frame is the one executed: act -> reason -> act re-decides).
@@ -154,10 +154,7 @@ impl EmbeddedModel {
 
     /// The reasoning memory of a slot as text (mode, text), for tests and reports.
     pub fn memory_texts(&self, slot: usize) -> Result<Vec<(adanav_eval::ReasoningMode, String)>> {
-        let s = self
-            .slots
-            .get(slot)
-            .ok_or_else(|| ModelError::Tensor(format!("no slot {slot}")))?;
+        let s = self.slot(slot)?;
         let mut out = Vec::new();
         for m in adanav_eval::ReasoningMode::ALL {
             if let Some(ids) = s.memory.get(m) {
@@ -167,14 +164,23 @@ impl EmbeddedModel {
         Ok(out)
     }
 
-    /// The executed actions a slot's next reasoning call can read (its
-    /// [`action_history_words`], oldest first), for tests and reports.
-    pub fn executed_actions(&self, slot: usize) -> Result<Vec<String>> {
-        let s = self
-            .slots
+    fn slot(&self, slot: usize) -> Result<&Slot> {
+        self.slots
             .get(slot)
-            .ok_or_else(|| ModelError::Tensor(format!("no slot {slot}")))?;
-        s.executed
+            .ok_or_else(|| ModelError::Tensor(format!("no slot {slot}")))
+    }
+
+    fn slot_mut(&mut self, slot: usize) -> Result<&mut Slot> {
+        self.slots
+            .get_mut(slot)
+            .ok_or_else(|| ModelError::Tensor(format!("no slot {slot}")))
+    }
+
+    /// The executed actions a slot's next reasoning call can read (their two history words,
+    /// oldest first), for tests and reports.
+    pub fn executed_actions(&self, slot: usize) -> Result<Vec<String>> {
+        self.slot(slot)?
+            .executed
             .iter()
             .map(|ids| self.net.tokenizer.decode(ids))
             .collect()
@@ -185,15 +191,8 @@ impl EmbeddedModel {
     /// teleoperation), so that later reasoning calls read what was done. `None` words
     /// ("stop", no movement) record nothing.
     pub fn set_executed_action(&mut self, slot: usize, text: &str) -> Result<()> {
-        let ids = match action_history_words(text) {
-            Some(w) => Some(self.net.tokenizer.encode(&w)?),
-            None => None,
-        };
-        let s = self
-            .slots
-            .get_mut(slot)
-            .ok_or_else(|| ModelError::Tensor(format!("no slot {slot}")))?;
-        s.pending = ids;
+        let ids = action_history_ids(&self.net.tokenizer, text)?;
+        self.slot_mut(slot)?.pending = ids;
         Ok(())
     }
 
@@ -211,10 +210,7 @@ impl EmbeddedModel {
         let max = self.net.vla.config().max_reason_tokens;
         let mut ids = self.net.tokenizer.encode(text)?;
         ids.truncate(max);
-        let s = self
-            .slots
-            .get_mut(slot)
-            .ok_or_else(|| ModelError::Tensor(format!("no slot {slot}")))?;
+        let s = self.slot_mut(slot)?;
         if s.current.is_none() {
             return Err(ModelError::Tensor(
                 "reasoning inserted before any frame was seen".into(),
@@ -287,8 +283,12 @@ impl EmbeddedModel {
             frame: 0,
             step: slot.frames.len().saturating_sub(1),
         };
-        let memory = slot.memory.tokens(special);
-        let fixed = prompt_len(cfg, slot.instruction.len(), memory.len(), refs.len());
+        let fixed = prompt_len(
+            cfg,
+            slot.instruction.len(),
+            slot.memory.token_len(),
+            refs.len(),
+        );
         let actions = action_window(cfg, task, fixed, &slot.executed);
         let prompt = build_prompt(
             special,
@@ -510,9 +510,10 @@ impl NavModel for EmbeddedModel {
             let text = net.tokenizer.decode(&ids)?;
             let parsed = parse_action(&text, parser);
             // What a failed parse leaves unexecuted is not history.
-            slot.pending = match action_history_words(&text) {
-                Some(w) if !parsed.failed => Some(net.tokenizer.encode(&w)?),
-                _ => None,
+            slot.pending = if parsed.failed {
+                None
+            } else {
+                action_history_ids(&net.tokenizer, &text)?
             };
             let dists: Vec<Vec<f32>> = logits.into_iter().take(ids.len().max(1)).collect();
             Ok(ActOutput {

@@ -41,8 +41,8 @@ use super::checkpoint::{
 use super::config::VlaConfig;
 use super::model::EmbeddedPolicy;
 use super::prompt::{
-    action_history_words, action_window, build_prompt, history_indices, prompt_len, FrameRef,
-    Memory, Task, INSTRUCTION_START,
+    action_history_ids, action_window, build_prompt, history_indices, prompt_len, FrameRef, Memory,
+    Task, INSTRUCTION_START,
 };
 use super::tokenizer::VlaTokenizer;
 use super::trajectory::{rollouts, RolloutPolicy, RolloutSource, Trajectory, TrajectoryConfig};
@@ -269,9 +269,17 @@ struct TokTrajectory {
     instruction: Vec<u32>,
     /// Per decision: pose index, action ids, oracle ids per mode (ReasoningMode::ALL order).
     decisions: Vec<(usize, Vec<u32>, [Vec<u32>; 4])>,
-    /// The [`action_history_words`] ids of the executed macros of the decisions before
-    /// each decision (what a reasoning call there reads; entry `j` holds decisions `< j`).
-    executed: Vec<Vec<Vec<u32>>>,
+    /// The [`action_history_ids`] of the executed macros that moved, in decision order.
+    executed: Vec<Vec<u32>>,
+    /// Per decision: how many of `executed` come before it.
+    executed_before: Vec<usize>,
+}
+
+impl TokTrajectory {
+    /// The executed actions a reasoning call at decision `j` reads (oldest first).
+    fn executed_before(&self, j: usize) -> &[Vec<u32>] {
+        &self.executed[..self.executed_before[j]]
+    }
 }
 
 fn tokenize_trajectory(
@@ -282,21 +290,20 @@ fn tokenize_trajectory(
     let mut instruction = tok.encode(&t.instruction)?;
     instruction.truncate(max_instr);
     let mut decisions = Vec::with_capacity(t.decisions.len());
-    let mut executed = Vec::with_capacity(t.decisions.len());
-    let mut so_far: Vec<Vec<u32>> = Vec::new();
+    let mut executed = Vec::new();
+    let mut executed_before = Vec::with_capacity(t.decisions.len());
     for d in &t.decisions {
         let texts = ReasoningMode::ALL.map(|m| tok.encode(d.oracle.get(m)));
         let [a, b, c, e] = texts;
         decisions.push((d.pose_index, tok.encode(&d.action_text)?, [a?, b?, c?, e?]));
-        executed.push(so_far.clone());
-        if let Some(w) = action_history_words(&d.executed_text) {
-            so_far.push(tok.encode(&w)?);
-        }
+        executed_before.push(executed.len());
+        executed.extend(action_history_ids(tok, &d.executed_text)?);
     }
     Ok(TokTrajectory {
         instruction,
         decisions,
         executed,
+        executed_before,
     })
 }
 
@@ -473,13 +480,8 @@ fn build_batch(
                 frame: frame_at(p),
                 step: p,
             };
-            let fixed = prompt_len(
-                vcfg,
-                tt.instruction.len(),
-                mem.tokens(&special).len(),
-                hist.len(),
-            );
-            let actions = action_window(vcfg, task, fixed, &tt.executed[j]);
+            let fixed = prompt_len(vcfg, tt.instruction.len(), mem.token_len(), hist.len());
+            let actions = action_window(vcfg, task, fixed, tt.executed_before(j));
             build_prompt(&special, &tt.instruction, mem, &actions, &hist, cur, task)
         };
         let mut order: Vec<usize> = (0..n).collect();
@@ -889,14 +891,12 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
         let mut frame_terms: Vec<Tensor> = aux_a.into_iter().collect();
         if !batch.reason.0.is_empty() {
             // Reasoning texts may copy from their instruction (with a copy head).
-            let spans: Vec<Option<CopySpan>> = batch
+            let spans: Vec<CopySpan> = batch
                 .reason_traj
                 .iter()
-                .map(|&ti| {
-                    Some(CopySpan {
-                        start: INSTRUCTION_START,
-                        ids: &toks[ti].instruction,
-                    })
+                .map(|&ti| CopySpan {
+                    start: INSTRUCTION_START,
+                    ids: &toks[ti].instruction,
                 })
                 .collect();
             let (lr_, aux_r) = net.vla.loss_copy(
@@ -1054,7 +1054,7 @@ mod tests {
         let tok = VlaTokenizer::build(words.copied()).unwrap();
         let tt = tokenize_trajectory(&tok, &t, 160).unwrap();
         let text = |j: usize| -> Vec<String> {
-            tt.executed[j]
+            tt.executed_before(j)
                 .iter()
                 .map(|ids| tok.decode(ids).unwrap())
                 .collect()

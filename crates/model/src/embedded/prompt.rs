@@ -19,8 +19,9 @@
 use adanav_eval::ReasoningMode;
 
 use super::config::VlaConfig;
-use super::tokenizer::SpecialIds;
+use super::tokenizer::{SpecialIds, VlaTokenizer};
 use super::vla::{Piece, Sequence};
+use crate::error::Result;
 
 /// What a call asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -60,6 +61,11 @@ impl Memory {
     /// Whether no text is kept.
     pub fn is_empty(&self) -> bool {
         self.texts.iter().all(|t| t.is_none())
+    }
+
+    /// How many tokens [`Memory::tokens`] gives, without building them.
+    pub fn token_len(&self) -> usize {
+        self.texts.iter().flatten().map(|t| 1 + t.len()).sum()
     }
 
     /// The memory's tokens: `<mode> text` for each kept text, in mode order.
@@ -122,6 +128,13 @@ pub fn action_history_words(text: &str) -> Option<String> {
         .iter()
         .find(|w| !w.is_empty() && w.chars().all(|c| c.is_ascii_digit()))?;
     Some(format!("{} {amount}", words[k]))
+}
+
+/// The token ids of [`action_history_words`] of `text` (`None` where it names no movement).
+pub fn action_history_ids(tok: &VlaTokenizer, text: &str) -> Result<Option<Vec<u32>>> {
+    action_history_words(text)
+        .map(|w| tok.encode(&w))
+        .transpose()
 }
 
 /// Positions of a prompt without an action history (see [`build_prompt`]).

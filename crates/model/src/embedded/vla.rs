@@ -459,8 +459,8 @@ impl Vla {
     }
 
     /// [`Vla::loss_with_frame_actions`] where the targets of sequence `b` are scored by the
-    /// copy mixture over `copy[b]` (when the network has a copy head and the span is given;
-    /// otherwise by the vocabulary softmax).
+    /// copy mixture over `copy[b]` when the network has a copy head (an empty span, or no
+    /// `copy`, scores by the vocabulary softmax).
     #[allow(clippy::too_many_arguments)]
     pub fn loss_copy(
         &self,
@@ -470,7 +470,7 @@ impl Vla {
         frames: Option<&FrameTokens>,
         pad: u32,
         frame_actions: Option<&[Vec<(usize, u32)>]>,
-        copy: Option<&[Option<CopySpan<'_>>]>,
+        copy: Option<&[CopySpan<'_>]>,
     ) -> Result<(Tensor, Option<Tensor>)> {
         let x = self.embed(seqs, frames, pad, 0)?;
         let (b, t, d) = x.dims3()?;
@@ -543,7 +543,7 @@ impl Vla {
         hr: &Tensor,
         picked: &Tensor,
         targets: &[Vec<(usize, u32)>],
-        spans: &[Option<CopySpan<'_>>],
+        spans: &[CopySpan<'_>],
     ) -> Result<Tensor> {
         let mut parts = Vec::with_capacity(targets.len());
         let mut off = 0;
@@ -553,8 +553,7 @@ impl Vla {
                 continue;
             }
             let vocab_lp = picked.narrow(0, off, n)?;
-            let span = spans.get(b).copied().flatten();
-            match span {
+            match spans.get(b) {
                 Some(sp) if !sp.ids.is_empty() && sp.start + sp.ids.len() <= t => {
                     let l = sp.ids.len();
                     let keys = h.narrow(0, b * t + sp.start, l)?;
