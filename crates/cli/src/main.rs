@@ -119,6 +119,9 @@ mod committed_configs {
             "pretrain-phase4.toml",
             "pretrain-phase5.toml",
             "pretrain-phase6.toml",
+            "pretrain-phase7.toml",
+            "pretrain-phase8.toml",
+            "pretrain-phase9.toml",
             "pretrain-dagger.toml",
         ] {
             let cfg = crate::cmd::pretrain::read_config(Some(&config(name)))
@@ -139,6 +142,11 @@ mod committed_configs {
         let phase6 =
             crate::cmd::pretrain::read_config(Some(&config("pretrain-phase6.toml"))).unwrap();
         assert_eq!(phase6.model.reason_actions, 48);
+        let phase9 =
+            crate::cmd::pretrain::read_config(Some(&config("pretrain-phase9.toml"))).unwrap();
+        assert!(phase9.model.copy_head);
+        assert_eq!(phase9.memory_swap_prob, Some(0.3));
+        assert_eq!(phase9.reason_memory_previous_prob, Some(0.6));
         // The dataset configs (one seed each, so their houses are disjoint).
         let mut seeds = Vec::new();
         for name in [
@@ -147,6 +155,9 @@ mod committed_configs {
             "pretrain-data3.toml",
             "pretrain-data4.toml",
             "pretrain-data6.toml",
+            "pretrain-data7.toml",
+            "pretrain-data8.toml",
+            "pretrain-data9.toml",
         ] {
             let args = crate::cmd::generate::Args {
                 out: PathBuf::from("unused"),
@@ -163,6 +174,6 @@ mod committed_configs {
         }
         seeds.sort_unstable();
         seeds.dedup();
-        assert_eq!(seeds.len(), 5, "two dataset configs share a root seed");
+        assert_eq!(seeds.len(), 8, "two dataset configs share a root seed");
     }
 }

@@ -117,6 +117,23 @@ pub struct PretrainConfig {
     /// Probability that a kept memory text is from the example's own decision rather than
     /// an earlier one (default 0.5).
     pub memory_current_prob: f64,
+    /// Probability that a reasoning example's memory text of the mode it generates comes
+    /// from the decision just before rather than a uniformly drawn earlier one, in [0, 1];
+    /// unset: uniformly (default). Why: an agent that reasons at every step has its last
+    /// text of that mode in memory, so the generator can learn to update it (copy the
+    /// clause count, or advance it by one) instead of re-deriving it from the frames.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reason_memory_previous_prob: Option<f64>,
+    /// Probability that a kept memory text is replaced by the same mode's text at a
+    /// uniformly drawn decision of the trajectory (earlier or later), in [0, 1]; unset:
+    /// never (default). Why: at inference the memory holds the model's own texts, which are
+    /// wrong about half the time (a clause count off by one, the stop clause far from the
+    /// goal, "on track" off the path), while teacher-forced memory texts are always right;
+    /// an action head trained only on right texts trusts a wrong one, e.g. stops at a false
+    /// stop clause. Swapped texts are wrong in the same ways, so the head learns to check a
+    /// text against its frames.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub memory_swap_prob: Option<f64>,
     /// Weight of the auxiliary per-patch depth and scene-class loss on the frame encoder
     /// (privileged simulator channels, training only; 0 disables; default 0.5).
     pub aux_vision_weight: f64,
@@ -161,6 +178,8 @@ impl Default for PretrainConfig {
             memory_none_prob: 0.4,
             memory_empty_prob: 0.5,
             memory_current_prob: 0.5,
+            reason_memory_previous_prob: None,
+            memory_swap_prob: None,
             aux_vision_weight: 0.5,
             aux_action_weight: 0.5,
             lr: 1.5e-3,
@@ -335,8 +354,19 @@ fn sample_memory(
             j
         } else if j == 0 {
             continue;
+        } else if !current_ok
+            && cfg
+                .reason_memory_previous_prob
+                .is_some_and(|p| rng.random::<f64>() < p)
+        {
+            j - 1
         } else {
             rng.random_range(0..j)
+        };
+        // The random draws only happen when the option is set, so runs without it repeat.
+        let src = match cfg.memory_swap_prob {
+            Some(p) if rng.random::<f64>() < p => rng.random_range(0..t.decisions.len()),
+            _ => src,
         };
         mem.set(m, t.decisions[src].2[mode_slot(m)].clone());
     }
@@ -717,6 +747,22 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
             problem: "trajectories_per_batch and epochs must be positive".into(),
         });
     }
+    for (field, p) in [
+        (
+            "reason_memory_previous_prob",
+            cfg.reason_memory_previous_prob,
+        ),
+        ("memory_swap_prob", cfg.memory_swap_prob),
+    ] {
+        if let Some(p) = p {
+            if !(0.0..=1.0).contains(&p) {
+                return Err(ModelError::Config {
+                    field,
+                    problem: format!("{p}: give a probability in [0, 1], or leave it out"),
+                });
+            }
+        }
+    }
     if let Some(share) = cfg.reason_off_track_share {
         if !(share > 0.0 && share <= 1.0) {
             return Err(ModelError::Config {
@@ -1008,6 +1054,97 @@ mod tests {
     use adanav_sim::housegen::generate_house;
     use adanav_sim::render::Renderer;
     use adanav_sim::Pose;
+
+    /// Which decision each mode's memory text came from, over many draws at decision `j`
+    /// of a 10-decision trajectory whose texts are their decision's index.
+    fn memory_sources(
+        cfg: &PretrainConfig,
+        j: usize,
+        exclude: Option<ReasoningMode>,
+    ) -> Vec<[Option<u32>; 4]> {
+        let decisions = (0..10u32)
+            .map(|i| (i as usize, vec![i], std::array::from_fn(|_| vec![i])))
+            .collect();
+        let t = TokTrajectory {
+            instruction: Vec::new(),
+            decisions,
+            executed: Vec::new(),
+            executed_before: vec![0; 10],
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        (0..400)
+            .map(|_| {
+                let mem = sample_memory(&t, j, exclude, cfg, &mut rng);
+                ReasoningMode::ALL.map(|m| mem.get(m).map(|ids| ids[0]))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn memory_texts_come_from_the_previous_decision_or_any_swapped_one() {
+        let summary = mode_slot(ReasoningMode::Summary);
+        let base = PretrainConfig {
+            memory_none_prob: 0.0,
+            memory_empty_prob: 0.0,
+            ..PretrainConfig::default()
+        };
+        // Default: never from a later decision, and a reasoning example's own mode never
+        // from its own decision.
+        let draws = memory_sources(&base, 5, Some(ReasoningMode::Summary));
+        assert!(draws.iter().flatten().all(|s| s.is_some_and(|s| s <= 5)));
+        assert!(draws.iter().all(|d| d[summary].is_some_and(|s| s < 5)));
+        assert!(draws.iter().any(|d| d[summary] != Some(4)));
+        // The previous decision, always, for the generated mode only.
+        let prev = PretrainConfig {
+            reason_memory_previous_prob: Some(1.0),
+            ..base.clone()
+        };
+        let draws = memory_sources(&prev, 5, Some(ReasoningMode::Summary));
+        assert!(draws.iter().all(|d| d[summary] == Some(4)));
+        let desc = mode_slot(ReasoningMode::Description);
+        assert!(draws
+            .iter()
+            .any(|d| d[desc] != Some(4) && d[desc] != Some(5)));
+        // Swaps reach later decisions too, for action examples as well.
+        let swap = PretrainConfig {
+            memory_swap_prob: Some(1.0),
+            ..base.clone()
+        };
+        let draws = memory_sources(&swap, 5, None);
+        assert!(draws.iter().any(|d| d[summary].is_some_and(|s| s > 5)));
+        assert!(draws.iter().flatten().all(|s| s.is_some_and(|s| s < 10)));
+    }
+
+    #[test]
+    fn memory_probabilities_outside_0_1_are_refused_by_name() {
+        for (cfg, name) in [
+            (
+                PretrainConfig {
+                    memory_swap_prob: Some(1.5),
+                    ..PretrainConfig::default()
+                },
+                "memory_swap_prob",
+            ),
+            (
+                PretrainConfig {
+                    reason_memory_previous_prob: Some(-0.1),
+                    ..PretrainConfig::default()
+                },
+                "reason_memory_previous_prob",
+            ),
+        ] {
+            let dir = tempfile::tempdir().unwrap();
+            let opts = PretrainOptions {
+                out: dir.path().join("run"),
+                resume: false,
+                max_batches_this_call: None,
+                progress: &|_| {},
+                provenance: serde_json::Value::Null,
+            };
+            let err = pretrain(&cfg, &opts).unwrap_err().to_string();
+            assert!(err.contains(name), "{err}");
+        }
+    }
 
     #[test]
     fn each_decision_reads_the_executed_macros_before_it() {
