@@ -918,3 +918,68 @@ fn oracle_reasoning_puts_the_oracle_text_of_the_pose_in_context() {
     }
     assert!(checked >= 4, "only {checked} reasoning steps checked");
 }
+
+#[test]
+fn instruction_spans_make_the_summary_clause_a_piece_of_the_instruction() {
+    // A committed checkpoint, so that the summary has its trained "done k of n . now : ..."
+    // form; the constraint itself is unit-tested in adanav_model::embedded::span.
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/vla-phase8");
+    let instruction = "Walk past the red sofa and turn left into the kitchen. \
+                       Go straight and stop near the blue table.";
+    let words: Vec<&str> = "walk past the red sofa and turn left into the kitchen . go \
+                            straight and stop near the blue table ."
+        .split(' ')
+        .collect();
+    let summary_clause = |spans: bool| -> (String, Vec<String>) {
+        let mut model = EmbeddedModel::from_checkpoint(&dir).unwrap();
+        model.set_generation(GenerationConfig {
+            instruction_spans: spans,
+            ..GenerationConfig::default()
+        });
+        model
+            .begin(&[EpisodeStart {
+                episode_id: "e".into(),
+                instruction: instruction.into(),
+                seed: 1,
+            }])
+            .unwrap();
+        for k in 0..3 {
+            let frame = test_frame(64, 64, 10 + k);
+            model
+                .act(&[ActRequest {
+                    slot: 0,
+                    obs: &frame,
+                }])
+                .unwrap();
+        }
+        let r = model
+            .reason(&[ReasonRequest {
+                slot: 0,
+                mode: ReasoningMode::Summary,
+            }])
+            .unwrap();
+        let text = r[0].text.clone();
+        let clause = text
+            .split(" now : ")
+            .nth(1)
+            .unwrap_or_else(|| panic!("no 'now :' in {text:?}"))
+            .split(" .")
+            .next()
+            .unwrap()
+            .split(' ')
+            .map(str::to_string)
+            .collect();
+        (text, clause)
+    };
+    let (text, clause) = summary_clause(true);
+    assert!(!clause.is_empty() && clause[0] != ".", "{text}");
+    let n = clause.len();
+    assert!(
+        words.windows(n).any(|w| w == clause.as_slice()),
+        "{clause:?} is not a span of the instruction ({text})"
+    );
+    // Without the constraint the same model decodes the text freely (it may or may not
+    // happen to be a span); both are well-formed summaries.
+    let (free, _) = summary_clause(false);
+    assert!(free.starts_with("done "), "{free}");
+}

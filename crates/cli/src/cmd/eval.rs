@@ -14,7 +14,7 @@ use adanav::checkpoint::load_meta;
 use adanav::schedule::lambda_at;
 use adanav::{Calibration, ModeSetKind, PriorConfig, TriggerKind, UarBlock};
 use adanav_eval::ReasoningMode;
-use adanav_model::embedded::EmbeddedModel;
+use adanav_model::embedded::{EmbeddedModel, GenerationConfig};
 use adanav_model::eval::StepThroughput;
 use adanav_model::eval::{
     run_eval, run_eval_in, write_throughput, EvalOptions, LearnedPolicy, Reasoning, Throughput,
@@ -109,6 +109,11 @@ pub struct Args {
     /// carry, not a result; embedded model only).
     #[arg(long, value_enum, default_value = "model")]
     pub reasoning_text: ReasoningTextArg,
+    /// Decode the clause a reasoning text names after "now :" as a verbatim span of the
+    /// instruction, chosen by the model (embedded model only; see
+    /// adanav_model::embedded::span).
+    #[arg(long)]
+    pub instruction_spans: bool,
 }
 
 /// Source of the reasoning texts.
@@ -175,6 +180,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 args.checkpoint.display()
             )
         })?;
+        model.set_generation(GenerationConfig {
+            instruction_spans: args.instruction_spans,
+            ..GenerationConfig::default()
+        });
         opts.sim = model.sim_config();
         opts.parse_fallback = ParserConfig::default().fallback.action();
         opts.model_id = model.identity().context("digesting the model's weights")?;
@@ -222,6 +231,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             summary.ran, summary.skipped, summary.parse_failures
         );
         return Ok(());
+    }
+    if args.instruction_spans {
+        bail!("--instruction-spans needs --model embedded (it constrains the embedded model's decoding)");
     }
     if args.reasoning_text == ReasoningTextArg::Oracle {
         bail!("--reasoning-text oracle needs --model embedded (it inserts texts into the embedded model's context)");

@@ -15,6 +15,7 @@ pub mod ops;
 pub mod oracle;
 pub mod pretrain;
 pub mod prompt;
+pub mod span;
 pub mod tokenizer;
 pub mod trajectory;
 pub mod transformer;

@@ -26,6 +26,7 @@ use super::prompt::{
     action_history_ids, action_window, build_prompt, history_indices, prompt_len, FrameRef, Memory,
     Task, INSTRUCTION_START,
 };
+use super::span::SpanConstraint;
 use super::trajectory::{PolicyEpisode, RolloutPolicy};
 use super::vision::FrameTokens;
 use super::vla::CopySpan;
@@ -40,11 +41,18 @@ use adanav_sim::Action;
 pub struct GenerationConfig {
     /// Sampling temperature; 0 = greedy (default 0, as NaVILA / NaVid evaluate).
     pub temperature: f64,
+    /// Reasoning texts name their clause after "now :" as a verbatim span of the
+    /// instruction ([`super::span`]: the model picks the span; default false, free
+    /// decoding).
+    pub instruction_spans: bool,
 }
 
 impl Default for GenerationConfig {
     fn default() -> Self {
-        GenerationConfig { temperature: 0.0 }
+        GenerationConfig {
+            temperature: 0.0,
+            instruction_spans: false,
+        }
     }
 }
 
@@ -140,11 +148,22 @@ impl EmbeddedModel {
                 .map_err(|e| ModelError::Tensor(format!("checkpoint config: {e}")))?
                 .as_bytes(),
         );
-        Ok(serde_json::json!({
+        let mut id = serde_json::json!({
             "kind": "embedded",
             "weights": weights,
             "config": d.hex(),
-        }))
+        });
+        // Only non-default decoding enters, so identities of earlier runs are unchanged.
+        if self.gen != GenerationConfig::default() {
+            id["generation"] = serde_json::to_value(self.gen)
+                .map_err(|e| ModelError::Tensor(format!("generation config: {e}")))?;
+        }
+        Ok(id)
+    }
+
+    /// Replaces the decoding settings (for the calls that follow).
+    pub fn set_generation(&mut self, gen: GenerationConfig) {
+        self.gen = gen;
     }
 
     /// The network.
@@ -309,12 +328,24 @@ impl EmbeddedModel {
         };
         let temperature = gen.temperature;
         let rng = &mut slot.rng;
+        let span_ids = match (task, gen.instruction_spans) {
+            (Task::Reason(_), true) => span_tokens(net)?,
+            _ => None,
+        };
+        let mut span = span_ids
+            .map(|(now, colon, end)| SpanConstraint::new(&slot.instruction, [now, colon], end));
         let mut pick = |logits: &[f32]| -> u32 {
-            if temperature <= 0.0 {
+            let masked = span.as_ref().map(|c| c.mask(logits));
+            let logits = masked.as_deref().unwrap_or(logits);
+            let t = if temperature <= 0.0 {
                 argmax(logits)
             } else {
                 sample(logits, temperature, rng)
+            };
+            if let Some(c) = span.as_mut() {
+                c.advance(t);
             }
+            t
         };
         // Reasoning calls may copy from the instruction.
         let copy = matches!(task, Task::Reason(_)).then_some(CopySpan {
@@ -323,6 +354,17 @@ impl EmbeddedModel {
         });
         vla.generate_copy(&prompt, Some(&frames), special.eos, max, &mut pick, copy)
     }
+}
+
+/// The ids of "now", ":" and "." that [`SpanConstraint`] needs, `None` where the vocabulary
+/// lacks one (a tokenizer built without oracle summaries: decoding stays free).
+fn span_tokens(net: &LoadedVla) -> Result<Option<(u32, u32, u32)>> {
+    let ids = net.tokenizer.encode("now : .")?;
+    let unk = net.tokenizer.special().unk;
+    Ok(match ids[..] {
+        [now, colon, end] if ![now, colon, end].contains(&unk) => Some((now, colon, end)),
+        _ => None,
+    })
 }
 
 fn argmax(v: &[f32]) -> u32 {
