@@ -103,6 +103,7 @@ fn main() -> Result<(), Box<dyn Error>> {
     let mut clause = Tally::default();
     let mut clause_index = Tally::default();
     let mut done_k = Tally::default();
+    let mut done_k_near = Tally::default();
     let mut stop_when_near = Tally::default();
     let mut stop_when_far = Tally::default();
     let mut track = Tally::default();
@@ -161,6 +162,11 @@ fn main() -> Result<(), Box<dyn Error>> {
                                 .and_then(|d| d.split(' ').nth(1).map(str::to_string))
                         };
                         done_k.add(k(text).is_some() && k(text) == k(want));
+                        let num = |t: &str| k(t).and_then(|k| k.parse::<i64>().ok());
+                        done_k_near.add(matches!(
+                            (num(text), num(want)),
+                            (Some(a), Some(b)) if (a - b).abs() <= 1
+                        ));
                         // The oracle names the last (stop) clause only near the goal.
                         let last = clauses.len().checked_sub(1);
                         let says_stop = said.is_some() && said == last;
@@ -205,6 +211,7 @@ fn main() -> Result<(), Box<dyn Error>> {
     clause.show("summary / generic: active clause equals");
     clause_index.show("summary: names the active clause (word overlap)");
     done_k.show("summary: the k of 'done k' equals the oracle's");
+    done_k_near.show("  within one of the oracle's");
     stop_when_near.show("  names the stop clause where the oracle does");
     stop_when_far.show("  names the stop clause where the oracle does not");
     track.show("error correction: on/off track agrees");
