@@ -122,6 +122,7 @@ mod committed_configs {
             "pretrain-phase7.toml",
             "pretrain-phase8.toml",
             "pretrain-phase9.toml",
+            "pretrain-phase10.toml",
             "pretrain-dagger.toml",
         ] {
             let cfg = crate::cmd::pretrain::read_config(Some(&config(name)))
@@ -158,6 +159,7 @@ mod committed_configs {
             "pretrain-data7.toml",
             "pretrain-data8.toml",
             "pretrain-data9.toml",
+            "pretrain-data10.toml",
         ] {
             let args = crate::cmd::generate::Args {
                 out: PathBuf::from("unused"),
@@ -174,6 +176,6 @@ mod committed_configs {
         }
         seeds.sort_unstable();
         seeds.dedup();
-        assert_eq!(seeds.len(), 8, "two dataset configs share a root seed");
+        assert_eq!(seeds.len(), 9, "two dataset configs share a root seed");
     }
 }

@@ -11,7 +11,7 @@ use anyhow::Context;
 use serde::Serialize;
 
 use adanav::ModeSetKind;
-use adanav_model::embedded::EmbeddedModel;
+use adanav_model::embedded::{EmbeddedModel, GenerationConfig};
 use adanav_model::eval::{read_records, run_eval, EvalOptions, Reasoning, StepThroughput};
 use adanav_model::ParserConfig;
 
@@ -33,6 +33,9 @@ pub struct Args {
     /// Write the results as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Decode reasoning clauses as instruction spans (as `adanav eval --instruction-spans`).
+    #[arg(long)]
+    pub instruction_spans: bool,
 }
 
 #[derive(Serialize)]
@@ -47,6 +50,10 @@ struct Row {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let mut model = EmbeddedModel::from_checkpoint(&args.checkpoint)
         .with_context(|| format!("loading {}", args.checkpoint.display()))?;
+    model.set_generation(GenerationConfig {
+        instruction_spans: args.instruction_spans,
+        ..GenerationConfig::default()
+    });
     let runs = [
         ("action decision latency", 1, Reasoning::None, "none"),
         ("batched rollouts", args.batch, Reasoning::None, "none"),
