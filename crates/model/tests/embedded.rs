@@ -926,10 +926,8 @@ fn instruction_spans_make_the_summary_clause_a_piece_of_the_instruction() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/vla-phase8");
     let instruction = "Walk past the red sofa and turn left into the kitchen. \
                        Go straight and stop near the blue table.";
-    let words: Vec<&str> = "walk past the red sofa and turn left into the kitchen . go \
-                            straight and stop near the blue table ."
-        .split(' ')
-        .collect();
+    let normalized = adanav_model::embedded::oracle::normalize_text(instruction);
+    let words: Vec<&str> = normalized.split(' ').collect();
     let summary_clause = |spans: bool| -> (String, Vec<String>) {
         let mut model = EmbeddedModel::from_checkpoint(&dir).unwrap();
         model.set_generation(GenerationConfig {

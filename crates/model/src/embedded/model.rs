@@ -91,8 +91,14 @@ pub struct EmbeddedModel {
     net: LoadedVla,
     parser: ParserConfig,
     gen: GenerationConfig,
+    /// The ids of "now", ":" and "." for instruction-span decoding (`None` where the
+    /// vocabulary lacks one), looked up once.
+    span_ids: Option<SpanIds>,
     slots: Vec<Slot>,
 }
+
+/// The ids [`SpanConstraint`] needs: "now", ":" (the trigger) and "." (the end).
+type SpanIds = ([u32; 2], u32);
 
 fn core_err(call: &'static str, episode_id: &str, e: ModelError) -> adanav::CoreError {
     e.into_core(call, episode_id)
@@ -101,10 +107,12 @@ fn core_err(call: &'static str, episode_id: &str, e: ModelError) -> adanav::Core
 impl EmbeddedModel {
     /// Wraps a loaded network; `parser` turns its action texts into primitives.
     pub fn new(net: LoadedVla, parser: ParserConfig, gen: GenerationConfig) -> EmbeddedModel {
+        let span_ids = span_tokens(&net);
         EmbeddedModel {
             net,
             parser,
             gen,
+            span_ids,
             slots: Vec::new(),
         }
     }
@@ -261,9 +269,11 @@ impl EmbeddedModel {
     }
 
     /// Runs one call for one slot: the generated ids and per-token logits.
+    /// `spans`: constrain the clause after "now :" to an instruction span.
     fn call(
         net: &LoadedVla,
         gen: GenerationConfig,
+        spans: Option<SpanIds>,
         slot: &mut Slot,
         task: Task,
     ) -> Result<(Vec<u32>, Vec<Vec<f32>>)> {
@@ -328,14 +338,10 @@ impl EmbeddedModel {
         };
         let temperature = gen.temperature;
         let rng = &mut slot.rng;
-        let span_ids = match (task, gen.instruction_spans) {
-            (Task::Reason(_), true) => span_tokens(net)?,
-            _ => None,
-        };
-        let mut span = span_ids
-            .map(|(now, colon, end)| SpanConstraint::new(&slot.instruction, [now, colon], end));
+        let mut span =
+            spans.map(|(trigger, end)| SpanConstraint::new(&slot.instruction, trigger, end));
         let mut pick = |logits: &[f32]| -> u32 {
-            let masked = span.as_ref().map(|c| c.mask(logits));
+            let masked = span.as_ref().and_then(|c| c.masked(logits));
             let logits = masked.as_deref().unwrap_or(logits);
             let t = if temperature <= 0.0 {
                 argmax(logits)
@@ -357,14 +363,15 @@ impl EmbeddedModel {
 }
 
 /// The ids of "now", ":" and "." that [`SpanConstraint`] needs, `None` where the vocabulary
-/// lacks one (a tokenizer built without oracle summaries: decoding stays free).
-fn span_tokens(net: &LoadedVla) -> Result<Option<(u32, u32, u32)>> {
-    let ids = net.tokenizer.encode("now : .")?;
+/// lacks one (a tokenizer built without oracle summaries: decoding stays free). Encoding
+/// this fixed text fails only where it lacks the words, which is the same case.
+fn span_tokens(net: &LoadedVla) -> Option<SpanIds> {
+    let ids = net.tokenizer.encode("now : .").ok()?;
     let unk = net.tokenizer.special().unk;
-    Ok(match ids[..] {
-        [now, colon, end] if ![now, colon, end].contains(&unk) => Some((now, colon, end)),
+    match ids[..] {
+        [now, colon, end] if ![now, colon, end].contains(&unk) => Some(([now, colon], end)),
         _ => None,
-    })
+    }
 }
 
 fn argmax(v: &[f32]) -> u32 {
@@ -548,7 +555,7 @@ impl NavModel for EmbeddedModel {
             } else {
                 Self::push_frame(net, slot, obs)?;
             }
-            let (ids, logits) = Self::call(net, gen, slot, Task::Act)?;
+            let (ids, logits) = Self::call(net, gen, None, slot, Task::Act)?;
             let text = net.tokenizer.decode(&ids)?;
             let parsed = parse_action(&text, parser);
             // What a failed parse leaves unexecuted is not history.
@@ -577,10 +584,11 @@ impl NavModel for EmbeddedModel {
     fn reason(&mut self, requests: &[ReasonRequest]) -> adanav::Result<Vec<ReasonOutput>> {
         let net = &self.net;
         let gen = self.gen;
+        let spans = self.span_ids.filter(|_| gen.instruction_spans);
         let reqs = requests.iter().map(|r| (r.slot, r.mode)).collect();
         run_slots(&mut self.slots, reqs, "reason", |slot, mode| {
             let t0 = Instant::now();
-            let (ids, _) = Self::call(net, gen, slot, Task::Reason(mode))?;
+            let (ids, _) = Self::call(net, gen, spans, slot, Task::Reason(mode))?;
             let text = net.tokenizer.decode(&ids)?;
             let tokens = (ids.len() + 1) as u32;
             slot.memory.set(mode, ids);

@@ -95,19 +95,19 @@ impl<'a> SpanConstraint<'a> {
     /// `logits` with every token outside [`allowed`](Self::allowed) set to -inf (a copy;
     /// unchanged where decoding is free).
     pub fn mask(&self, logits: &[f32]) -> Vec<f32> {
-        match self.allowed() {
-            None => logits.to_vec(),
-            Some(ids) => {
-                let mut out = vec![f32::NEG_INFINITY; logits.len()];
-                for id in ids {
-                    if let (Some(o), Some(&l)) = (out.get_mut(id as usize), logits.get(id as usize))
-                    {
-                        *o = l;
-                    }
-                }
-                out
+        self.masked(logits).unwrap_or_else(|| logits.to_vec())
+    }
+
+    /// [`mask`](Self::mask), `None` where decoding is free (no copy is made then).
+    pub fn masked(&self, logits: &[f32]) -> Option<Vec<f32>> {
+        let ids = self.allowed()?;
+        let mut out = vec![f32::NEG_INFINITY; logits.len()];
+        for id in ids {
+            if let (Some(o), Some(&l)) = (out.get_mut(id as usize), logits.get(id as usize)) {
+                *o = l;
             }
         }
+        Some(out)
     }
 }
 
