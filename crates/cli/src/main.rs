@@ -123,6 +123,7 @@ mod committed_configs {
             "pretrain-phase8.toml",
             "pretrain-phase9.toml",
             "pretrain-phase10.toml",
+            "pretrain-phase11.toml",
             "pretrain-dagger.toml",
         ] {
             let cfg = crate::cmd::pretrain::read_config(Some(&config(name)))
@@ -148,6 +149,10 @@ mod committed_configs {
         assert!(phase9.model.copy_head);
         assert_eq!(phase9.memory_swap_prob, Some(0.3));
         assert_eq!(phase9.reason_memory_previous_prob, Some(0.6));
+        let phase11 =
+            crate::cmd::pretrain::read_config(Some(&config("pretrain-phase11.toml"))).unwrap();
+        assert!(phase11.policy_from.is_some());
+        assert_eq!(phase11.trajectory.policy_levels, vec![0.0, 0.0, 0.25, 0.5]);
         // The dataset configs (one seed each, so their houses are disjoint).
         let mut seeds = Vec::new();
         for name in [
@@ -160,6 +165,7 @@ mod committed_configs {
             "pretrain-data8.toml",
             "pretrain-data9.toml",
             "pretrain-data10.toml",
+            "pretrain-data11.toml",
         ] {
             let args = crate::cmd::generate::Args {
                 out: PathBuf::from("unused"),
@@ -176,6 +182,6 @@ mod committed_configs {
         }
         seeds.sort_unstable();
         seeds.dedup();
-        assert_eq!(seeds.len(), 9, "two dataset configs share a root seed");
+        assert_eq!(seeds.len(), 10, "two dataset configs share a root seed");
     }
 }

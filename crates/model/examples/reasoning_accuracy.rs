@@ -18,7 +18,7 @@ use std::path::PathBuf;
 
 use adanav_eval::ReasoningMode;
 use adanav_model::embedded::oracle::{
-    episode_clauses, oracle_texts, progress_index, Clause, OracleInput,
+    distance_to_path, episode_clauses, oracle_texts, progress_index, Clause, OracleInput,
 };
 use adanav_model::embedded::trajectory::{desired_heading, RolloutSource, TrajectoryConfig};
 use adanav_model::eval::read_records;
@@ -104,6 +104,10 @@ fn main() -> Result<(), Box<dyn Error>> {
     let mut clause_index = Tally::default();
     let mut done_k = Tally::default();
     let mut done_k_near = Tally::default();
+    // The k by where the agent is: within the oracle's off-track distance of the reference
+    // path or beyond it (states that expert-perturbed training data rarely shows).
+    let mut done_k_on_path = Tally::default();
+    let mut done_k_off_path = Tally::default();
     let mut stop_when_near = Tally::default();
     let mut stop_when_far = Tally::default();
     let mut track = Tally::default();
@@ -161,7 +165,15 @@ fn main() -> Result<(), Box<dyn Error>> {
                             sentence(t, "done ")
                                 .and_then(|d| d.split(' ').nth(1).map(str::to_string))
                         };
-                        done_k.add(k(text).is_some() && k(text) == k(want));
+                        let k_right = k(text).is_some() && k(text) == k(want);
+                        done_k.add(k_right);
+                        if distance_to_path(&task.episode, pose.position)
+                            <= tcfg.oracle.off_track_distance
+                        {
+                            done_k_on_path.add(k_right);
+                        } else {
+                            done_k_off_path.add(k_right);
+                        }
                         let num = |t: &str| k(t).and_then(|k| k.parse::<i64>().ok());
                         done_k_near.add(matches!(
                             (num(text), num(want)),
@@ -212,6 +224,8 @@ fn main() -> Result<(), Box<dyn Error>> {
     clause_index.show("summary: names the active clause (word overlap)");
     done_k.show("summary: the k of 'done k' equals the oracle's");
     done_k_near.show("  within one of the oracle's");
+    done_k_on_path.show("  equals, on the reference path");
+    done_k_off_path.show("  equals, off the reference path");
     stop_when_near.show("  names the stop clause where the oracle does");
     stop_when_far.show("  names the stop clause where the oracle does not");
     track.show("error correction: on/off track agrees");
