@@ -4,8 +4,9 @@
 //! For every step of a `records.jsonl` that carries a reasoning text, the oracle of that
 //! mode is rebuilt at the decision's pose (the previous step's pose, or the episode start)
 //! from ground truth, exactly as pretraining builds its targets, and compared field by field:
-//! description: the room sentence; summary: the "done k of n" count, the active clause, and
-//! whether it names the last (stop) clause where the oracle does (within 3 m of the goal);
+//! description: the room sentence; summary: the "done k of n" count (its k also split by
+//! whether the pose is on or off the reference path), the active clause, and whether it
+//! names the last (stop) clause where the oracle does (within 3 m of the goal);
 //! error correction: on / off track, and the recovery move when both say off track. Texts
 //! that say something the oracle would never say at that pose are why reasoning can hurt.
 //!
