@@ -4,6 +4,11 @@
 //! throughput in env steps/s without reasoning (target: at least 500 on 2 cores), and the
 //! cost of a reasoning call (tokens decoded, time) when the agent reasons at every step.
 //! Each measurement is a fresh `adanav eval`-style run into a temporary directory.
+//!
+//! A shared machine's speed drifts by a factor of 1.5 within minutes (BENCHMARKS.md), so
+//! `--repeats N` runs the three measurements in turns N times (round-robin, so each sees
+//! the same drift) and reports the median, minimum and maximum of each figure; a single
+//! run is one sample of that drift.
 
 use std::path::PathBuf;
 
@@ -36,10 +41,90 @@ pub struct Args {
     /// Decode reasoning clauses as instruction spans (as `adanav eval --instruction-spans`).
     #[arg(long)]
     pub instruction_spans: bool,
+    /// Rounds of the three measurements, run in turns; the medians are the result.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    pub repeats: u32,
+}
+
+/// Median, minimum and maximum of one figure over the rounds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+struct Spread {
+    median: f64,
+    min: f64,
+    max: f64,
+}
+
+impl Spread {
+    /// `None` for no values; the median of an even count is the mean of the middle two.
+    fn of(values: &[f64]) -> Option<Spread> {
+        let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        let median = if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            (v[n / 2 - 1] + v[n / 2]) / 2.0
+        };
+        Some(Spread {
+            median,
+            min: v[0],
+            max: v[n - 1],
+        })
+    }
+}
+
+impl std::fmt::Display for Spread {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{:.2} (min {:.2}, max {:.2})",
+            self.median, self.min, self.max
+        )
+    }
+}
+
+/// One measurement's figures over all rounds.
+#[derive(Serialize)]
+struct Summary {
+    what: String,
+    batch: usize,
+    reasoning: String,
+    rounds: usize,
+    env_steps_per_s: Option<Spread>,
+    action_step_ms: Option<Spread>,
+    reasoning_step_ms: Option<Spread>,
+}
+
+/// Everything `--json` writes: every round's rows and the per-measurement spreads.
+#[derive(Serialize)]
+struct Report {
+    rounds: Vec<Row>,
+    summary: Vec<Summary>,
+}
+
+fn summarise(what: &str, batch: usize, reasoning: &str, rows: &[&StepThroughput]) -> Summary {
+    // A figure with no decisions of its kind (NaN or zero calls) is not a sample.
+    let pick = |f: &dyn Fn(&StepThroughput) -> Option<f64>| {
+        Spread::of(&rows.iter().filter_map(|t| f(t)).collect::<Vec<_>>())
+    };
+    Summary {
+        what: what.to_string(),
+        batch,
+        reasoning: reasoning.to_string(),
+        rounds: rows.len(),
+        env_steps_per_s: pick(&|t| Some(t.env_steps_per_s)),
+        action_step_ms: pick(&|t| (t.decisions > t.reasoning_calls).then_some(t.action_step_ms)),
+        reasoning_step_ms: pick(&|t| (t.reasoning_calls > 0).then_some(t.reasoning_step_ms)),
+    }
 }
 
 #[derive(Serialize)]
 struct Row {
+    /// Round, from 1.
+    round: u32,
     what: String,
     batch: usize,
     reasoning: String,
@@ -65,38 +150,103 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ),
     ];
     let mut rows = Vec::new();
-    for (what, batch, reasoning, rname) in runs {
-        let tmp = tempfile::tempdir().context("creating a temporary directory")?;
-        let opts = EvalOptions {
-            episodes: args.episodes.clone(),
-            gt: None,
-            out: tmp.path().to_path_buf(),
-            reasoning,
-            modes: ModeSetKind::All,
-            limit: Some(args.episodes_per_run),
-            batch,
-            resume: false,
-            seed: 0,
-            parse_fallback: ParserConfig::default().fallback.action(),
-            sim: model.sim_config(),
-            policy: None,
-            model_id: serde_json::Value::Null,
-        };
-        let summary = run_eval(&mut model, &opts, |_| {})
-            .with_context(|| format!("running {}", args.episodes.display()))?;
-        let records = read_records(&tmp.path().join("records.jsonl"))?;
-        let t = StepThroughput::from_records(&records, summary.wall_s);
-        println!("{what} (batch {batch}, reasoning {rname}):\n{}", t.table());
-        rows.push(Row {
-            what: what.to_string(),
-            batch,
-            reasoning: rname.to_string(),
-            throughput: t,
-        });
+    for round in 1..=args.repeats {
+        for &(what, batch, reasoning, rname) in &runs {
+            rows.push(measure(
+                &mut model, &args, round, what, batch, reasoning, rname,
+            )?);
+        }
+    }
+    let summary: Vec<Summary> = runs
+        .iter()
+        .map(|&(what, batch, _, rname)| {
+            let mine: Vec<&StepThroughput> = rows
+                .iter()
+                .filter(|r| r.what == what)
+                .map(|r| &r.throughput)
+                .collect();
+            summarise(what, batch, rname, &mine)
+        })
+        .collect();
+    if args.repeats > 1 {
+        println!("over {} rounds, median (min, max):", args.repeats);
+        for s in &summary {
+            println!("{} (batch {}, reasoning {}):", s.what, s.batch, s.reasoning);
+            let show = |name: &str, v: &Option<Spread>| {
+                if let Some(v) = v {
+                    println!("  {name:<22} {v}");
+                }
+            };
+            show("env steps/s", &s.env_steps_per_s);
+            show("action decision, ms", &s.action_step_ms);
+            show("reasoning decision, ms", &s.reasoning_step_ms);
+        }
     }
     if let Some(p) = &args.json {
-        adanav_sim::write_atomic(p, serde_json::to_string_pretty(&rows)?.as_bytes())
+        let report = Report {
+            rounds: rows,
+            summary,
+        };
+        adanav_sim::write_atomic(p, serde_json::to_string_pretty(&report)?.as_bytes())
             .with_context(|| format!("writing {}", p.display()))?;
     }
     Ok(())
+}
+
+/// One measurement: a fresh eval-style run of `args.episodes_per_run` episodes.
+fn measure(
+    model: &mut EmbeddedModel,
+    args: &Args,
+    round: u32,
+    what: &str,
+    batch: usize,
+    reasoning: Reasoning,
+    rname: &str,
+) -> anyhow::Result<Row> {
+    let tmp = tempfile::tempdir().context("creating a temporary directory")?;
+    let opts = EvalOptions {
+        episodes: args.episodes.clone(),
+        gt: None,
+        out: tmp.path().to_path_buf(),
+        reasoning,
+        modes: ModeSetKind::All,
+        limit: Some(args.episodes_per_run),
+        batch,
+        resume: false,
+        seed: 0,
+        parse_fallback: ParserConfig::default().fallback.action(),
+        sim: model.sim_config(),
+        policy: None,
+        model_id: serde_json::Value::Null,
+    };
+    let summary = run_eval(model, &opts, |_| {})
+        .with_context(|| format!("running {}", args.episodes.display()))?;
+    let records = read_records(&tmp.path().join("records.jsonl"))?;
+    let t = StepThroughput::from_records(&records, summary.wall_s);
+    println!(
+        "{what} (batch {batch}, reasoning {rname}, round {round}):\n{}",
+        t.table()
+    );
+    Ok(Row {
+        round,
+        what: what.to_string(),
+        batch,
+        reasoning: rname.to_string(),
+        throughput: t,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Spread;
+
+    #[test]
+    fn spread_takes_the_middle_value_and_skips_non_finite_ones() {
+        let s = Spread::of(&[3.0, 1.0, f64::NAN, 2.0]).unwrap();
+        assert_eq!((s.median, s.min, s.max), (2.0, 1.0, 3.0));
+        let even = Spread::of(&[4.0, 1.0, 3.0, 2.0]).unwrap();
+        assert_eq!((even.median, even.min, even.max), (2.5, 1.0, 4.0));
+        assert_eq!(Spread::of(&[f64::NAN]), None);
+        assert_eq!(Spread::of(&[]), None);
+    }
 }
