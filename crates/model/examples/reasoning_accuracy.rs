@@ -73,6 +73,11 @@ fn sentence<'a>(text: &'a str, prefix: &str) -> Option<&'a str> {
     Some(rest.split(" .").next().unwrap_or(rest).trim())
 }
 
+/// The k of a summary's "done k of n".
+fn k_of_done(text: &str) -> Option<&str> {
+    sentence(text, "done ").and_then(|d| d.split(' ').nth(1))
+}
+
 fn main() -> Result<(), Box<dyn Error>> {
     let mut args = std::env::args().skip(1);
     let records_path = PathBuf::from(
@@ -162,11 +167,8 @@ fn main() -> Result<(), Box<dyn Error>> {
                         let truth =
                             sentence(want, "now :").and_then(|c| nearest_clause(c, &clauses));
                         clause_index.add(said.is_some() && said == truth);
-                        let k = |t: &str| {
-                            sentence(t, "done ")
-                                .and_then(|d| d.split(' ').nth(1).map(str::to_string))
-                        };
-                        let k_right = k(text).is_some() && k(text) == k(want);
+                        let (said_k, want_k) = (k_of_done(text), k_of_done(want));
+                        let k_right = said_k.is_some() && said_k == want_k;
                         done_k.add(k_right);
                         if distance_to_path(&task.episode, pose.position)
                             <= tcfg.oracle.off_track_distance
@@ -175,9 +177,9 @@ fn main() -> Result<(), Box<dyn Error>> {
                         } else {
                             done_k_off_path.add(k_right);
                         }
-                        let num = |t: &str| k(t).and_then(|k| k.parse::<i64>().ok());
+                        let num = |k: Option<&str>| k.and_then(|k| k.parse::<i64>().ok());
                         done_k_near.add(matches!(
-                            (num(text), num(want)),
+                            (num(said_k), num(want_k)),
                             (Some(a), Some(b)) if (a - b).abs() <= 1
                         ));
                         // The oracle names the last (stop) clause only near the goal.

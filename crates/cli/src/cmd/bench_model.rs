@@ -105,15 +105,25 @@ struct Report {
     summary: Vec<Summary>,
 }
 
-fn summarise(what: &str, batch: usize, reasoning: &str, rows: &[&StepThroughput]) -> Summary {
+/// One of the three measurements.
+#[derive(Clone, Copy)]
+struct Measurement {
+    what: &'static str,
+    batch: usize,
+    reasoning: Reasoning,
+    /// `reasoning` as the reports write it.
+    name: &'static str,
+}
+
+fn summarise(m: &Measurement, rows: &[&StepThroughput]) -> Summary {
     // A figure with no decisions of its kind (NaN or zero calls) is not a sample.
     let pick = |f: &dyn Fn(&StepThroughput) -> Option<f64>| {
         Spread::of(&rows.iter().filter_map(|t| f(t)).collect::<Vec<_>>())
     };
     Summary {
-        what: what.to_string(),
-        batch,
-        reasoning: reasoning.to_string(),
+        what: m.what.to_string(),
+        batch: m.batch,
+        reasoning: m.name.to_string(),
         rounds: rows.len(),
         env_steps_per_s: pick(&|t| Some(t.env_steps_per_s)),
         action_step_ms: pick(&|t| (t.decisions > t.reasoning_calls).then_some(t.action_step_ms)),
@@ -139,10 +149,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         instruction_spans: args.instruction_spans,
         ..GenerationConfig::default()
     });
+    let m = |what, batch, reasoning, name| Measurement {
+        what,
+        batch,
+        reasoning,
+        name,
+    };
     let runs = [
-        ("action decision latency", 1, Reasoning::None, "none"),
-        ("batched rollouts", args.batch, Reasoning::None, "none"),
-        (
+        m("action decision latency", 1, Reasoning::None, "none"),
+        m("batched rollouts", args.batch, Reasoning::None, "none"),
+        m(
             "batched rollouts, reasoning at every step",
             args.batch,
             Reasoning::Always,
@@ -151,21 +167,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     ];
     let mut rows = Vec::new();
     for round in 1..=args.repeats {
-        for &(what, batch, reasoning, rname) in &runs {
-            rows.push(measure(
-                &mut model, &args, round, what, batch, reasoning, rname,
-            )?);
+        for run in &runs {
+            rows.push(measure(&mut model, &args, round, run)?);
         }
     }
+    // Rows go round by round in `runs` order, so measurement j's are every len-th from j.
     let summary: Vec<Summary> = runs
         .iter()
-        .map(|&(what, batch, _, rname)| {
+        .enumerate()
+        .map(|(j, run)| {
             let mine: Vec<&StepThroughput> = rows
                 .iter()
-                .filter(|r| r.what == what)
+                .skip(j)
+                .step_by(runs.len())
                 .map(|r| &r.throughput)
                 .collect();
-            summarise(what, batch, rname, &mine)
+            summarise(run, &mine)
         })
         .collect();
     if args.repeats > 1 {
@@ -198,11 +215,14 @@ fn measure(
     model: &mut EmbeddedModel,
     args: &Args,
     round: u32,
-    what: &str,
-    batch: usize,
-    reasoning: Reasoning,
-    rname: &str,
+    run: &Measurement,
 ) -> anyhow::Result<Row> {
+    let Measurement {
+        what,
+        batch,
+        reasoning,
+        name: rname,
+    } = *run;
     let tmp = tempfile::tempdir().context("creating a temporary directory")?;
     let opts = EvalOptions {
         episodes: args.episodes.clone(),
