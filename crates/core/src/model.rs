@@ -2,11 +2,12 @@
 //! lock-step, so that a batched model runs one forward per step and an HTTP backend can
 //! issue its requests concurrently.
 //!
-//! Per episode slot (an index fixed at [`NavModel::begin`]) the model keeps a context: the
-//! instruction, past observations, and every reasoning text it produced. [`NavModel::act`]
-//! generates an action text for the current observation; [`NavModel::reason`] generates a
-//! reasoning text in a mode, and that text stays in the slot's context for later `act`
-//! calls (AdaNav's reasoning persists).
+//! Per episode slot the model keeps a context: the instruction, past observations, and
+//! every reasoning text it produced. [`NavModel::begin`] starts an episode in a slot (the
+//! agent's continuous batching starts the next episode in a slot as soon as the slot's
+//! episode ends); [`NavModel::act`] generates an action text for the current observation;
+//! [`NavModel::reason`] generates a reasoning text in a mode, and that text stays in the
+//! slot's context for later `act` calls (AdaNav's reasoning persists).
 
 use adanav_eval::ReasoningMode;
 use adanav_sim::Action;
@@ -93,8 +94,17 @@ pub trait NavModel {
     /// Sizes of the features `act` returns.
     fn feature_dims(&self) -> FeatureDims;
 
-    /// Starts a batch: slot `i` holds `episodes[i]`; previous contexts are dropped.
-    fn begin(&mut self, episodes: &[EpisodeStart]) -> Result<()>;
+    /// Starts `episode` in `slot`, dropping whatever context the slot held. The agent uses
+    /// slots 0, 1, ... in order: `slot` is at most the number of slots begun so far.
+    fn begin(&mut self, slot: usize, episode: &EpisodeStart) -> Result<()>;
+
+    /// Starts `episodes[i]` in slot `i` for every `i`: a batch from scratch.
+    fn begin_all(&mut self, episodes: &[EpisodeStart]) -> Result<()> {
+        for (i, e) in episodes.iter().enumerate() {
+            self.begin(i, e)?;
+        }
+        Ok(())
+    }
 
     /// Generates an action for each request; the output order follows the requests.
     fn act(&mut self, requests: &[ActRequest<'_, Self::Obs>]) -> Result<Vec<ActOutput>>;
@@ -108,6 +118,16 @@ pub trait NavModel {
     /// only from the frames of action calls); the default ignores it.
     fn observe(&mut self, slot: usize, obs: &Self::Obs) -> Result<()> {
         let _ = (slot, obs);
+        Ok(())
+    }
+
+    /// [`NavModel::observe`] for several slots at once (the agent's call: one per env step
+    /// round), so that a model can encode the frames in parallel; the default observes
+    /// them one by one.
+    fn observe_all(&mut self, requests: &[ActRequest<'_, Self::Obs>]) -> Result<()> {
+        for r in requests {
+            self.observe(r.slot, r.obs)?;
+        }
         Ok(())
     }
 

@@ -24,7 +24,7 @@ impl NavModel for Chunky {
     fn feature_dims(&self) -> FeatureDims {
         FeatureDims { obs: 0, instr: 0 }
     }
-    fn begin(&mut self, _: &[EpisodeStart]) -> Result<()> {
+    fn begin(&mut self, _: usize, _: &EpisodeStart) -> Result<()> {
         Ok(())
     }
     fn act(&mut self, r: &[ActRequest<'_, CorridorObs>]) -> Result<Vec<ActOutput>> {
@@ -228,4 +228,116 @@ fn finished_episodes_are_handed_over_as_they_end() {
         })
         .unwrap_err();
     assert!(err.to_string().contains("disk full"));
+}
+
+/// [`MockModel`] that remembers the slots it was asked to begin and to act in.
+struct SlotWatch {
+    inner: MockModel,
+    begun: Vec<usize>,
+    max_slot: usize,
+}
+
+impl NavModel for SlotWatch {
+    type Obs = CorridorObs;
+    fn feature_dims(&self) -> FeatureDims {
+        self.inner.feature_dims()
+    }
+    fn begin(&mut self, slot: usize, e: &EpisodeStart) -> Result<()> {
+        self.begun.push(slot);
+        self.max_slot = self.max_slot.max(slot);
+        self.inner.begin(slot, e)
+    }
+    fn act(&mut self, r: &[ActRequest<'_, CorridorObs>]) -> Result<Vec<ActOutput>> {
+        for q in r {
+            self.max_slot = self.max_slot.max(q.slot);
+        }
+        self.inner.act(r)
+    }
+    fn reason(&mut self, r: &[ReasonRequest]) -> Result<Vec<ReasonOutput>> {
+        self.inner.reason(r)
+    }
+    fn end(&mut self, slots: &[usize]) -> Result<()> {
+        self.inner.end(slots)
+    }
+}
+
+#[test]
+fn continuous_batching_gives_the_rollouts_of_one_big_batch() {
+    let modes = ModeSet::all();
+    let set = CorridorSet {
+        episodes: 9,
+        length: 10,
+        junctions: 3,
+        max_steps: 40,
+        seed: 5,
+        prefix: "s",
+    };
+    let envs = || (0..9).map(|i| (set.make(i).unwrap(), i as u64 % 2));
+    let reference = agent(&modes, TriggerKind::Random)
+        .run_batch(&mut MockModel::new(20), envs().collect())
+        .unwrap();
+    let lengths: Vec<usize> = reference.iter().map(|r| r.record.steps.len()).collect();
+    assert!(
+        lengths.iter().any(|&l| l != lengths[0]),
+        "episodes of different lengths make slots free up at different times: {lengths:?}"
+    );
+    for slots in [1, 2, 4] {
+        let mut model = SlotWatch {
+            inner: MockModel::new(20),
+            begun: Vec::new(),
+            max_slot: 0,
+        };
+        let mut got: Vec<Option<adanav::Rollout>> = (0..9).map(|_| None).collect();
+        let mut order = Vec::new();
+        let stats = agent(&modes, TriggerKind::Random)
+            .run_stream(&mut model, envs().map(Ok), slots, |i, r| {
+                order.push(i);
+                got[i] = Some(r);
+                Ok(())
+            })
+            .unwrap();
+        assert_eq!(stats.env_steps, lengths.iter().sum::<usize>() as u64);
+        assert!(stats.occupancy() > 0.0 && stats.occupancy() <= 1.0);
+        if slots == 1 {
+            assert_eq!(stats.occupancy(), 1.0, "one slot is always busy");
+        }
+        assert_eq!(model.begun.len(), 9, "every episode begun once");
+        assert!(
+            model.max_slot < slots,
+            "slots {slots}: used {}",
+            model.max_slot
+        );
+        assert_eq!(order.len(), 9, "every episode handed over once: {order:?}");
+        for (i, (want, have)) in reference.iter().zip(&got).enumerate() {
+            let have = have.as_ref().unwrap();
+            assert_eq!(
+                have.record.episode_id, want.record.episode_id,
+                "episode {i}"
+            );
+            assert_eq!(
+                have.record.steps, want.record.steps,
+                "slots {slots}, episode {i}"
+            );
+            assert_eq!(have.decisions, want.decisions, "slots {slots}, episode {i}");
+            assert_eq!(have.seed, want.seed);
+            assert_eq!(have.outcome.success, want.outcome.success);
+        }
+    }
+    // No slots at all is a configuration error, not a silent no-op.
+    let err = agent(&modes, TriggerKind::None)
+        .run_stream(&mut MockModel::new(20), envs().map(Ok), 0, |_, _| Ok(()))
+        .unwrap_err();
+    assert!(err.to_string().contains("batch"), "{err}");
+    // An env that cannot be made stops the run with its error.
+    let failing = envs()
+        .map(Ok)
+        .take(3)
+        .chain(std::iter::once(Err(adanav::CoreError::config(
+            "episodes",
+            "episode s3 has no scene",
+        ))));
+    let err = agent(&modes, TriggerKind::None)
+        .run_stream(&mut MockModel::new(20), failing, 2, |_, _| Ok(()))
+        .unwrap_err();
+    assert!(err.to_string().contains("no scene"), "{err}");
 }

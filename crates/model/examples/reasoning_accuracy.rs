@@ -120,8 +120,13 @@ fn main() -> Result<(), Box<dyn Error>> {
     let mut says_off_when_on = Tally::default();
     let mut says_on_when_off = Tally::default();
     let mut recovery = Tally::default();
+    // Signed error of the summary's k (said minus oracle), and how often a summary's k is
+    // below the episode's previous summary's k (progress never goes back on the path).
+    let mut k_error: std::collections::BTreeMap<i64, usize> = Default::default();
+    let mut k_went_back = Tally::default();
     let mut calls = 0usize;
     for rec in &records {
+        let mut last_said: Option<i64> = None;
         let Some(&i) = index.get(&rec.episode_id) else {
             return Err(format!(
                 "episode {} of {} is not in {}",
@@ -178,6 +183,15 @@ fn main() -> Result<(), Box<dyn Error>> {
                             done_k_off_path.add(k_right);
                         }
                         let num = |k: Option<&str>| k.and_then(|k| k.parse::<i64>().ok());
+                        if let (Some(a), Some(b)) = (num(said_k), num(want_k)) {
+                            *k_error.entry((a - b).clamp(-3, 3)).or_insert(0) += 1;
+                        }
+                        if let Some(a) = num(said_k) {
+                            if let Some(prev) = last_said {
+                                k_went_back.add(a < prev);
+                            }
+                            last_said = Some(a);
+                        }
                         done_k_near.add(matches!(
                             (num(said_k), num(want_k)),
                             (Some(a), Some(b)) if (a - b).abs() <= 1
@@ -229,6 +243,15 @@ fn main() -> Result<(), Box<dyn Error>> {
     done_k_near.show("  within one of the oracle's");
     done_k_on_path.show("  equals, on the reference path");
     done_k_off_path.show("  equals, off the reference path");
+    k_went_back.show("  below the episode's previous summary's k");
+    let signed: usize = k_error.values().sum();
+    for (e, n) in &k_error {
+        let pct = 100.0 * *n as f64 / signed.max(1) as f64;
+        println!(
+            "  said k - oracle k = {e:>2}{} {n:>6} {pct:5.1} %",
+            if e.abs() == 3 { "+" } else { " " }
+        );
+    }
     stop_when_near.show("  names the stop clause where the oracle does");
     stop_when_far.show("  names the stop clause where the oracle does not");
     track.show("error correction: on/off track agrees");

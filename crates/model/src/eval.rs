@@ -1,12 +1,13 @@
-//! The evaluation run behind `adanav eval`: the core agent loop over an episodes file in
-//! batches, with a heuristic reasoning trigger (none / always / every N decision steps),
-//! one [`EpisodeRecord`] per finished episode appended to `DIR/records.jsonl` (one line
-//! written and synced per episode, as soon as its batch returns), `--resume` skipping the
-//! ids already there, then scoring with adanav-eval (geodesic distance on the generated
-//! scenes) into `DIR/metrics.json`, and throughput counters into `DIR/throughput.json`.
+//! The evaluation run behind `adanav eval`: the core agent loop over an episodes file with
+//! continuous batching (`--batch` slots; a slot whose episode ends starts the next episode
+//! at once), a heuristic reasoning trigger (none / always / every N decision steps), one
+//! [`EpisodeRecord`] per finished episode appended to `DIR/records.jsonl` (one line written
+//! and synced per episode, the moment it ends), `--resume` skipping the ids already there,
+//! then scoring with adanav-eval (geodesic distance on the generated scenes) into
+//! `DIR/metrics.json`, and throughput counters into `DIR/throughput.json`.
 //!
 //! A crash or a server that stays down loses only the episodes still running (each record
-//! is written when its episode ends, through `Agent::run_batch_with`); rerunning with
+//! is written when its episode ends, through `Agent::run_stream`); rerunning with
 //! `--resume` continues.
 
 use std::collections::HashSet;
@@ -252,6 +253,9 @@ pub struct EvalSummary {
     pub report: Option<ScoreReport>,
     /// Parse failures over the records.
     pub parse_failures: u64,
+    /// Mean share of the `batch` slots that held a running episode per env step of this
+    /// run ([`adanav::StreamStats::occupancy`]; 0 when nothing ran).
+    pub slot_occupancy: f64,
 }
 
 /// Rollout throughput of an in-process model (the embedded VLA), from the records of a
@@ -280,6 +284,9 @@ pub struct StepThroughput {
     pub action_tokens_per_call: f64,
     /// Mean tokens decoded by a reasoning call.
     pub reasoning_tokens_per_call: f64,
+    /// Mean share of the batch slots busy per env step (from [`EvalSummary`]; `None` when
+    /// not known, e.g. throughput rebuilt from records alone).
+    pub slot_occupancy: Option<f64>,
 }
 
 impl StepThroughput {
@@ -298,6 +305,7 @@ impl StepThroughput {
             reasoning_step_ms: 0.0,
             action_tokens_per_call: 0.0,
             reasoning_tokens_per_call: 0.0,
+            slot_occupancy: None,
         };
         let (mut a_ms, mut a_n, mut r_ms, mut r_n, mut a_tok, mut r_tok) =
             (0f64, 0u64, 0f64, 0u64, 0u64, 0u64);
@@ -337,13 +345,18 @@ impl StepThroughput {
 
     /// Human-readable lines.
     pub fn table(&self) -> String {
+        let occupancy = self
+            .slot_occupancy
+            .map(|o| format!(" | slots {:.0} % busy", 100.0 * o))
+            .unwrap_or_default();
         format!(
-            "throughput: {} episodes in {:.2} s | {:.0} env steps/s | {:.1} decisions/s\n\
+            "throughput: {} episodes in {:.2} s | {:.0} env steps/s | {:.1} decisions/s{}\n\
              model time per decision: {:.2} ms without reasoning, {:.2} ms with reasoning ({} reasoning calls) | tokens per call: action {:.1}, reasoning {:.1}\n",
             self.episodes,
             self.wall_s,
             self.env_steps_per_s,
             self.decisions_per_s,
+            occupancy,
             self.action_step_ms,
             self.reasoning_step_ms,
             self.reasoning_calls,
@@ -478,7 +491,7 @@ fn trajectories(records: &[EpisodeRecord]) -> Trajectories {
 }
 
 /// Runs the evaluation with `model` on the simulator ([`SimEnvSource`]); `progress` gets
-/// one line per finished batch.
+/// a line every `batch` finished episodes.
 pub fn run_eval<M: NavModel<Obs = RgbFrame>>(
     model: &mut M,
     opts: &EvalOptions,
@@ -598,36 +611,33 @@ where
     };
     let t0 = Instant::now();
     let mut ran = 0;
-    let mut start = 0;
-    while start < source.len() {
-        let end = (start + opts.batch).min(source.len());
-        let envs = (start..end)
-            .map(|i| source.make(i).map(|e| (e, 0u64)))
-            .collect::<adanav::Result<Vec<_>>>()?;
-        // Each episode's record is appended (and synced) the moment it ends, so a crash or
-        // a server that stays down loses only the episodes still running.
-        let mut write_err = None;
-        let rollouts = agent.run_batch_with(model, envs, |_, r| {
-            append_record(&records_path, &r.record).map_err(|e| {
-                let msg = e.to_string();
-                write_err = Some(e);
-                adanav::CoreError::config("records.jsonl", msg)
-            })
-        });
-        if let Some(e) = write_err {
-            return Err(e);
+    // Continuous batching: a slot whose episode ends starts the next one at once. Each
+    // episode's record is appended (and synced) the moment it ends, so a crash or a server
+    // that stays down loses only the episodes still running.
+    let mut write_err = None;
+    let envs = (0..source.len()).map(|i| source.make(i).map(|e| (e, 0u64)));
+    let streamed = agent.run_stream(model, envs, opts.batch, |_, r| {
+        append_record(&records_path, &r.record).map_err(|e| {
+            let msg = e.to_string();
+            write_err = Some(e);
+            adanav::CoreError::config("records.jsonl", msg)
+        })?;
+        ran += 1;
+        if ran % opts.batch == 0 || ran == source.len() {
+            progress(&format!(
+                "{}/{} episodes ({} skipped), {:.1} s",
+                ran + skipped,
+                selected.len(),
+                skipped,
+                t0.elapsed().as_secs_f64()
+            ));
         }
-        let rollouts = rollouts?;
-        ran += rollouts.len();
-        start = end;
-        progress(&format!(
-            "{}/{} episodes ({} skipped), {:.1} s",
-            ran + skipped,
-            selected.len(),
-            skipped,
-            t0.elapsed().as_secs_f64()
-        ));
+        Ok(())
+    });
+    if let Some(e) = write_err {
+        return Err(e);
     }
+    let stream = streamed?;
     let wall_s = t0.elapsed().as_secs_f64();
 
     let all = read_records(&records_path)?;
@@ -668,6 +678,7 @@ where
         wall_s,
         report,
         parse_failures,
+        slot_occupancy: stream.occupancy(),
     })
 }
 

@@ -234,9 +234,13 @@ impl NavModel for OracleReasoner {
         self.model.feature_dims()
     }
 
-    fn begin(&mut self, episodes: &[EpisodeStart]) -> adanav::Result<()> {
-        self.latest = vec![None; episodes.len()];
-        self.model.begin(episodes)
+    fn begin(&mut self, slot: usize, episode: &EpisodeStart) -> adanav::Result<()> {
+        self.model.begin(slot, episode)?;
+        if self.latest.len() <= slot {
+            self.latest.resize(slot + 1, None);
+        }
+        self.latest[slot] = None;
+        Ok(())
     }
 
     fn act(&mut self, requests: &[ActRequest<'_, OracleObs>]) -> adanav::Result<Vec<ActOutput>> {
@@ -285,6 +289,20 @@ impl NavModel for OracleReasoner {
     fn observe(&mut self, slot: usize, obs: &OracleObs) -> adanav::Result<()> {
         self.keep(slot, &obs.oracle);
         self.model.observe(slot, &obs.rgb)
+    }
+
+    fn observe_all(&mut self, requests: &[ActRequest<'_, OracleObs>]) -> adanav::Result<()> {
+        for r in requests {
+            self.keep(r.slot, &r.obs.oracle);
+        }
+        let inner: Vec<ActRequest<'_, RgbFrame>> = requests
+            .iter()
+            .map(|r| ActRequest {
+                slot: r.slot,
+                obs: &r.obs.rgb,
+            })
+            .collect();
+        self.model.observe_all(&inner)
     }
 
     fn end(&mut self, slots: &[usize]) -> adanav::Result<()> {

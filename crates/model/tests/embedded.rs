@@ -110,7 +110,7 @@ fn entropy_is_the_exact_softmax_entropy_of_the_generated_tokens() {
         .to_vec1::<f32>()
         .unwrap();
     let mut model = model_of(net);
-    model.begin(&[start("e")]).unwrap();
+    model.begin_all(&[start("e")]).unwrap();
     let out = model
         .act(&[ActRequest {
             slot: 0,
@@ -361,7 +361,7 @@ fn a_checkpoint_without_a_copy_head_starts_a_phase_with_one() {
 fn reasoning_text_enters_the_context_and_changes_the_action_distribution() {
     let frame = test_frame(32, 32, 5);
     let mut model = model_of(tiny(3));
-    model.begin(&[start("a"), start("b")]).unwrap();
+    model.begin_all(&[start("a"), start("b")]).unwrap();
     let reqs = [
         ActRequest {
             slot: 0,
@@ -415,7 +415,7 @@ fn reasoning_calls_read_the_executed_action_texts() {
     };
     net.set_context(&cfg).unwrap();
     let mut model = model_of(net);
-    model.begin(&[start("a")]).unwrap();
+    model.begin_all(&[start("a")]).unwrap();
     let frame = test_frame(32, 32, 5);
     let act = |m: &mut EmbeddedModel| {
         m.act(&[ActRequest {
@@ -476,7 +476,7 @@ fn checkpoint_round_trip_and_clear_errors() {
     let mut m1 = model_of(net);
     let mut m2 = model_of(back);
     for m in [&mut m1, &mut m2] {
-        m.begin(&[start("x")]).unwrap();
+        m.begin_all(&[start("x")]).unwrap();
     }
     let req = [ActRequest {
         slot: 0,
@@ -507,7 +507,7 @@ fn checkpoint_round_trip_and_clear_errors() {
     );
     // A frame of the wrong size is refused with the sizes named.
     let mut m3 = model_of(tiny(6));
-    m3.begin(&[start("y")]).unwrap();
+    m3.begin_all(&[start("y")]).unwrap();
     let big = test_frame(64, 64, 0);
     let e = m3
         .act(&[ActRequest { slot: 0, obs: &big }])
@@ -590,7 +590,7 @@ fn pretrain_runs_resumes_exactly_and_loads() {
         assert!(la.is_finite() && la > 0.0);
     }
     let mut m = EmbeddedModel::from_checkpoint(a.path()).unwrap();
-    m.begin(&[start("z")]).unwrap();
+    m.begin_all(&[start("z")]).unwrap();
     let f = test_frame(32, 32, 2);
     let out = m.act(&[ActRequest { slot: 0, obs: &f }]).unwrap();
     assert!(out[0].tokens >= 1);
@@ -816,7 +816,7 @@ fn oracle_reasoning_puts_the_oracle_text_of_the_pose_in_context() {
     // Inserting a text puts exactly it in the memory, and the next act reads it.
     let frame = test_frame(32, 32, 5);
     let mut model = model_of(tiny(5));
-    model.begin(&[start("a")]).unwrap();
+    model.begin_all(&[start("a")]).unwrap();
     let req = [ActRequest {
         slot: 0,
         obs: &frame,
@@ -935,7 +935,7 @@ fn instruction_spans_make_the_summary_clause_a_piece_of_the_instruction() {
             ..GenerationConfig::default()
         });
         model
-            .begin(&[EpisodeStart {
+            .begin_all(&[EpisodeStart {
                 episode_id: "e".into(),
                 instruction: instruction.into(),
                 seed: 1,

@@ -127,7 +127,7 @@ fn llama_server_episodes_and_entropy_bracket() {
             ..base.clone()
         })
         .unwrap();
-        m.begin(&[EpisodeStart {
+        m.begin_all(&[EpisodeStart {
             episode_id: "e".into(),
             instruction: "Walk forward and stop at the door.".into(),
             seed: 1,

@@ -36,7 +36,7 @@ fn start(model: &mut OpenAiModel, n: usize) {
             seed: i as u64,
         })
         .collect();
-    model.begin(&eps).unwrap();
+    model.begin_all(&eps).unwrap();
 }
 
 fn frame(v: u8) -> RgbFrame {

@@ -96,6 +96,7 @@ struct Summary {
     env_steps_per_s: Option<Spread>,
     action_step_ms: Option<Spread>,
     reasoning_step_ms: Option<Spread>,
+    slot_occupancy: Option<Spread>,
 }
 
 /// Everything `--json` writes: every round's rows and the per-measurement spreads.
@@ -128,6 +129,7 @@ fn summarise(m: &Measurement, rows: &[&StepThroughput]) -> Summary {
         env_steps_per_s: pick(&|t| Some(t.env_steps_per_s)),
         action_step_ms: pick(&|t| (t.decisions > t.reasoning_calls).then_some(t.action_step_ms)),
         reasoning_step_ms: pick(&|t| (t.reasoning_calls > 0).then_some(t.reasoning_step_ms)),
+        slot_occupancy: pick(&|t| t.slot_occupancy),
     }
 }
 
@@ -197,6 +199,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             show("env steps/s", &s.env_steps_per_s);
             show("action decision, ms", &s.action_step_ms);
             show("reasoning decision, ms", &s.reasoning_step_ms);
+            show("slots busy (share)", &s.slot_occupancy);
         }
     }
     if let Some(p) = &args.json {
@@ -242,7 +245,8 @@ fn measure(
     let summary = run_eval(model, &opts, |_| {})
         .with_context(|| format!("running {}", args.episodes.display()))?;
     let records = read_records(&tmp.path().join("records.jsonl"))?;
-    let t = StepThroughput::from_records(&records, summary.wall_s);
+    let mut t = StepThroughput::from_records(&records, summary.wall_s);
+    t.slot_occupancy = Some(summary.slot_occupancy);
     println!(
         "{what} (batch {batch}, reasoning {rname}, round {round}):\n{}",
         t.table()

@@ -222,7 +222,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let records = adanav_model::eval::read_records(&args.out.join("records.jsonl"))?;
         print_reasoning(&records);
         if summary.skipped == 0 {
-            let t = StepThroughput::from_records(&records, summary.wall_s);
+            let mut t = StepThroughput::from_records(&records, summary.wall_s);
+            t.slot_occupancy = Some(summary.slot_occupancy);
             write_json(&args.out.join("throughput.json"), &t)?;
             print!("{}", t.table());
         }

@@ -175,15 +175,18 @@ impl NavModel for MockModel {
         FeatureDims { obs: 1, instr: 1 }
     }
 
-    fn begin(&mut self, episodes: &[EpisodeStart]) -> Result<()> {
-        self.slots = episodes
-            .iter()
-            .map(|e| Slot {
-                rng: ChaCha8Rng::seed_from_u64(e.seed),
-                last_x: 0,
-                reasoned_at: None,
-            })
-            .collect();
+    fn begin(&mut self, slot: usize, e: &EpisodeStart) -> Result<()> {
+        let fresh = Slot {
+            rng: ChaCha8Rng::seed_from_u64(e.seed),
+            last_x: 0,
+            reasoned_at: None,
+        };
+        let used = self.slots.len();
+        match self.slots.get_mut(slot) {
+            Some(s) => *s = fresh,
+            None if slot == used => self.slots.push(fresh),
+            None => panic!("slot {slot} begun before slot {used}"),
+        }
         Ok(())
     }
 

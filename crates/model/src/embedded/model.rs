@@ -506,39 +506,51 @@ impl NavModel for EmbeddedModel {
         FeatureDims { obs: d, instr: d }
     }
 
-    fn begin(&mut self, episodes: &[EpisodeStart]) -> adanav::Result<()> {
+    fn begin(&mut self, slot: usize, e: &EpisodeStart) -> adanav::Result<()> {
         let cfg = self.net.vla.config().clone();
-        self.slots.clear();
-        for e in episodes {
-            let mut ids = self
-                .net
-                .tokenizer
-                .encode(&e.instruction)
-                .map_err(|err| core_err("begin", &e.episode_id, err))?;
-            ids.truncate(cfg.max_instruction_tokens);
-            let instr_features = if ids.is_empty() {
-                vec![0.0; cfg.d_model]
-            } else {
-                self.net
-                    .vla
-                    .embed_tokens(&ids)
-                    .and_then(|t| Ok(t.mean(0)?.to_vec1::<f32>()?))
-                    .map_err(|err| core_err("begin", &e.episode_id, err))?
-            };
-            self.slots.push(Slot {
-                episode_id: e.episode_id.clone(),
-                instruction: ids,
-                instr_features,
-                frames: Vec::new(),
-                current: None,
-                obs_features: vec![0.0; cfg.d_model],
-                memory: Memory::default(),
-                executed: Vec::new(),
-                pending: None,
-                reasoned: false,
-                rng: ChaCha8Rng::seed_from_u64(e.seed),
-                active: true,
-            });
+        if slot > self.slots.len() {
+            return Err(adanav::CoreError::config(
+                "slot",
+                format!(
+                    "episode {} begins in slot {slot}, but only {} slots are in use: slots \
+                     are begun in order",
+                    e.episode_id,
+                    self.slots.len()
+                ),
+            ));
+        }
+        let mut ids = self
+            .net
+            .tokenizer
+            .encode(&e.instruction)
+            .map_err(|err| core_err("begin", &e.episode_id, err))?;
+        ids.truncate(cfg.max_instruction_tokens);
+        let instr_features = if ids.is_empty() {
+            vec![0.0; cfg.d_model]
+        } else {
+            self.net
+                .vla
+                .embed_tokens(&ids)
+                .and_then(|t| Ok(t.mean(0)?.to_vec1::<f32>()?))
+                .map_err(|err| core_err("begin", &e.episode_id, err))?
+        };
+        let fresh = Slot {
+            episode_id: e.episode_id.clone(),
+            instruction: ids,
+            instr_features,
+            frames: Vec::new(),
+            current: None,
+            obs_features: vec![0.0; cfg.d_model],
+            memory: Memory::default(),
+            executed: Vec::new(),
+            pending: None,
+            reasoned: false,
+            rng: ChaCha8Rng::seed_from_u64(e.seed),
+            active: true,
+        };
+        match self.slots.get_mut(slot) {
+            Some(s) => *s = fresh,
+            None => self.slots.push(fresh),
         }
         Ok(())
     }
@@ -609,6 +621,16 @@ impl NavModel for EmbeddedModel {
             .ok_or_else(|| adanav::CoreError::config("observe", format!("no slot {slot}")))?;
         s.reasoned = false;
         Self::push_frame(net, s, obs).map_err(|e| core_err("observe", &s.episode_id, e))
+    }
+
+    fn observe_all(&mut self, requests: &[ActRequest<'_, RgbFrame>]) -> adanav::Result<()> {
+        let net = &self.net;
+        let reqs = requests.iter().map(|r| (r.slot, r.obs)).collect();
+        run_slots(&mut self.slots, reqs, "observe", |s, obs| {
+            s.reasoned = false;
+            Self::push_frame(net, s, obs)
+        })
+        .map(|_| ())
     }
 
     fn end(&mut self, slots: &[usize]) -> adanav::Result<()> {
@@ -723,7 +745,7 @@ impl RolloutPolicy for EmbeddedPolicy {
         seed: u64,
     ) -> Result<Box<dyn PolicyEpisode + '_>> {
         let mut model = self.take()?;
-        let begun = model.begin(&[EpisodeStart {
+        let begun = model.begin_all(&[EpisodeStart {
             episode_id: episode_id.to_string(),
             instruction: instruction.to_string(),
             seed,

@@ -55,6 +55,54 @@ pub fn softmax_last_dim(x: &Tensor) -> candle_core::Result<Tensor> {
     x.contiguous()?.apply_op1(SoftmaxLastDim)
 }
 
+/// Inference softmax over the last dimension: candle-nn's `softmax_last_dim` arithmetic
+/// (candle's vectorised row max and row sum, then a division), bit for bit, but on the
+/// calling thread. candle-nn's kernel hands its rows to the global rayon pool, which at
+/// inference has one thread ([`super::configure_inference_threads`]): every attention
+/// softmax of every slot thread then crossed to that one worker and back, serialising the
+/// slot threads on it (17 % of the process's CPU in a profile of `adanav eval`).
+struct SoftmaxLastDimInference;
+
+impl CustomOp1 for SoftmaxLastDimInference {
+    fn name(&self) -> &'static str {
+        "adanav-softmax-last-dim-inference"
+    }
+
+    fn cpu_fwd(
+        &self,
+        storage: &CpuStorage,
+        layout: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        use candle_core::cpu::kernels::VecOps;
+        let src = f32_slice(storage, layout, "adanav inference softmax")?;
+        let n = layout.shape().dims().last().copied().unwrap_or(1);
+        let mut out = vec![0f32; src.len()];
+        if n > 0 {
+            for (row, dst) in src.chunks_exact(n).zip(out.chunks_exact_mut(n)) {
+                let mut max = f32::NEG_INFINITY;
+                // SAFETY: `row` holds exactly `n` > 0 elements and `max` is a valid f32.
+                unsafe { <f32 as VecOps>::vec_reduce_max(row.as_ptr(), &mut max, n) };
+                for (d, &x) in dst.iter_mut().zip(row) {
+                    *d = (x - max).exp();
+                }
+                let mut sum = 0f32;
+                // SAFETY: `dst` holds exactly `n` > 0 elements and `sum` is a valid f32.
+                unsafe { <f32 as VecOps>::vec_reduce_sum(dst.as_ptr(), &mut sum, n) };
+                for d in dst.iter_mut() {
+                    *d /= sum;
+                }
+            }
+        }
+        Ok((CpuStorage::F32(out), layout.shape().clone()))
+    }
+}
+
+/// Softmax over the last dimension for inference (no backward; f32, CPU): equal bit for bit
+/// to `candle_nn::ops::softmax_last_dim`, without its thread-pool round trip.
+pub fn softmax_last_dim_inference(x: &Tensor) -> candle_core::Result<Tensor> {
+    x.contiguous()?.apply_op1_no_bwd(&SoftmaxLastDimInference)
+}
+
 fn f32_slice<'a>(
     storage: &'a CpuStorage,
     layout: &Layout,
@@ -233,6 +281,26 @@ pub fn layer_norm(x: &Tensor, w: &Tensor, b: &Tensor, eps: f32) -> candle_core::
 mod tests {
     use super::*;
     use candle_core::{Device, Var};
+
+    #[test]
+    fn inference_softmax_equals_candle_nn_bit_for_bit() {
+        let dev = Device::Cpu;
+        for shape in [(1, 1, 1), (2, 3, 1), (3, 5, 7), (2, 4, 37), (1, 2, 300)] {
+            let x = (Tensor::randn(0f32, 3.0, shape, &dev).unwrap() * 4.0).unwrap();
+            let a = softmax_last_dim_inference(&x).unwrap();
+            let b = candle_nn::ops::softmax_last_dim(&x).unwrap();
+            let (a, b) = (host_f32(&a).unwrap(), host_f32(&b).unwrap());
+            assert_eq!(a.len(), b.len());
+            for (p, q) in a.iter().zip(&b) {
+                assert_eq!(p.to_bits(), q.to_bits(), "shape {shape:?}: {p} vs {q}");
+            }
+        }
+        // A transposed (non-contiguous) input is made contiguous first, as candle-nn requires.
+        let x = Tensor::randn(0f32, 1.0, (4, 6), &dev).unwrap().t().unwrap();
+        let a = softmax_last_dim_inference(&x).unwrap();
+        let b = candle_nn::ops::softmax_last_dim(&x.contiguous().unwrap()).unwrap();
+        assert_eq!(host_f32(&a).unwrap(), host_f32(&b).unwrap());
+    }
 
     #[test]
     fn matches_composed_softmax_and_its_gradient() {

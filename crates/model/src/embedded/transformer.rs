@@ -158,7 +158,7 @@ impl Attention {
         let att = if train {
             super::ops::softmax_last_dim(&att)?
         } else {
-            candle_nn::ops::softmax_last_dim(&att)?
+            super::ops::softmax_last_dim_inference(&att)?
         };
         let y = att
             .matmul(&v)?

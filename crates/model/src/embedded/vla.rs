@@ -394,7 +394,7 @@ impl Vla {
         ids: &[u32],
         logits: &[f32],
     ) -> Result<Vec<f32>> {
-        let (attn, gate) = self.copy_attention(head, h, keys)?;
+        let (attn, gate) = self.copy_attention(head, h, keys, false)?;
         let attn = attn.squeeze(0)?.to_vec1::<f32>()?;
         let g = gate.squeeze(0)?.to_vec1::<f32>()?[0];
         let m = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
@@ -409,17 +409,23 @@ impl Vla {
     }
 
     /// The copy attention `[n, L]` of hidden rows `h` `[n, d]` over `keys` `[L, d]`, and the
-    /// gate `[n, 1]` (the probability of generating from the vocabulary).
+    /// gate `[n, 1]` (the probability of generating from the vocabulary); `train`: keep the
+    /// softmax differentiable.
     fn copy_attention(
         &self,
         head: &CopyHead,
         h: &Tensor,
         keys: &Tensor,
+        train: bool,
     ) -> Result<(Tensor, Tensor)> {
         let scale = 1.0 / (self.cfg.d_model as f64).sqrt();
         let q = head.query.forward(h)?;
         let scores = (q.matmul(&keys.t()?)? * scale)?;
-        let attn = candle_nn::ops::softmax_last_dim(&scores)?;
+        let attn = if train {
+            candle_nn::ops::softmax_last_dim(&scores)?
+        } else {
+            super::ops::softmax_last_dim_inference(&scores)?
+        };
         let gate = candle_nn::ops::sigmoid(&head.gate.forward(h)?)?;
         Ok((attn, gate))
     }
@@ -557,7 +563,8 @@ impl Vla {
                 Some(sp) if !sp.ids.is_empty() && sp.start + sp.ids.len() <= t => {
                     let l = sp.ids.len();
                     let keys = h.narrow(0, b * t + sp.start, l)?;
-                    let (attn, gate) = self.copy_attention(head, &hr.narrow(0, off, n)?, &keys)?;
+                    let (attn, gate) =
+                        self.copy_attention(head, &hr.narrow(0, off, n)?, &keys, true)?;
                     let mask: Vec<f32> = tg
                         .iter()
                         .flat_map(|&(_, id)| sp.ids.iter().map(move |&x| f32::from(x == id)))

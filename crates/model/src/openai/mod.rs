@@ -226,27 +226,26 @@ impl NavModel for OpenAiModel {
         }
     }
 
-    fn begin(&mut self, episodes: &[EpisodeStart]) -> adanav::Result<()> {
-        self.slots = episodes
-            .iter()
-            .map(|e| {
-                Some(Slot {
-                    episode_id: e.episode_id.clone(),
-                    instruction: e.instruction.clone(),
-                    instr: instr_features(&e.instruction),
-                    seed: e.seed,
-                    history: Vec::new(),
-                    current: None,
-                    current_obs: vec![0.0; OBS_DIM],
-                    size: (1, 1),
-                    black: None,
-                    reasoning: Vec::new(),
-                    reasoned_since_act: false,
-                    calls: 0,
-                })
-            })
-            .collect();
-        self.last = vec![None; episodes.len()];
+    fn begin(&mut self, slot: usize, e: &EpisodeStart) -> adanav::Result<()> {
+        if self.slots.len() <= slot {
+            self.slots.resize_with(slot + 1, || None);
+            self.last.resize(slot + 1, None);
+        }
+        self.slots[slot] = Some(Slot {
+            episode_id: e.episode_id.clone(),
+            instruction: e.instruction.clone(),
+            instr: instr_features(&e.instruction),
+            seed: e.seed,
+            history: Vec::new(),
+            current: None,
+            current_obs: vec![0.0; OBS_DIM],
+            size: (1, 1),
+            black: None,
+            reasoning: Vec::new(),
+            reasoned_since_act: false,
+            calls: 0,
+        });
+        self.last[slot] = None;
         Ok(())
     }
 
