@@ -5,6 +5,12 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+/// candle allocates a fresh buffer for every tensor op; glibc's malloc spent 12 % of an
+/// `adanav eval` profile in its bins once continuous batching interleaved the lifetimes of
+/// many episodes' tensors (BENCHMARKS.md, session 11).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 mod cmd;
 mod lock;
 mod study;

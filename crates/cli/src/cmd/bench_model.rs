@@ -29,8 +29,10 @@ pub struct Args {
     /// Episodes file (default: the default dataset's val_unseen).
     #[arg(long, default_value = "data/default/r2r/val_unseen/val_unseen.json.gz")]
     pub episodes: PathBuf,
-    /// Episodes per measurement.
-    #[arg(long, default_value_t = 32)]
+    /// Episodes per measurement. The batched ones stream them through `--batch` slots
+    /// (continuous batching), so the fewer episodes per slot, the larger the share of the
+    /// run spent draining the last, longest episodes with slots idle.
+    #[arg(long, default_value_t = 96)]
     pub episodes_per_run: usize,
     /// Batch of the batched measurements.
     #[arg(long, default_value_t = 16)]
