@@ -228,7 +228,8 @@ impl Agent<'_> {
     {
         let n = envs.len();
         let mut out: Vec<Option<Rollout>> = (0..n).map(|_| None).collect();
-        self.run_stream(model, envs.into_iter().map(Ok), n, |i, r| {
+        // One slot per episode (at least one, so that an empty batch is an empty result).
+        self.run_stream(model, envs.into_iter().map(Ok), n.max(1), |i, r| {
             on_done(i, &r)?;
             out[i] = Some(r);
             Ok(())

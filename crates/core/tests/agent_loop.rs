@@ -323,7 +323,14 @@ fn continuous_batching_gives_the_rollouts_of_one_big_batch() {
             assert_eq!(have.outcome.success, want.outcome.success);
         }
     }
-    // No slots at all is a configuration error, not a silent no-op.
+    // An empty batch is an empty result; no slots at all is a configuration error.
+    let empty = agent(&modes, TriggerKind::None)
+        .run_batch(
+            &mut MockModel::new(20),
+            Vec::<(common::Corridor, u64)>::new(),
+        )
+        .unwrap();
+    assert!(empty.is_empty());
     let err = agent(&modes, TriggerKind::None)
         .run_stream(&mut MockModel::new(20), envs().map(Ok), 0, |_, _| Ok(()))
         .unwrap_err();

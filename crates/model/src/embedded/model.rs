@@ -766,8 +766,10 @@ impl RolloutPolicy for EmbeddedPolicy {
 /// internal parallel loops cost more in thread wake-ups than they save: measured with
 /// `adanav bench-model` on the 2-core reference machine, one thread gave 236 decisions/s at
 /// batch 1 and 258 at batch 16, against 111 and 223 with a 2-thread pool. Parallelism
-/// comes from whole slots on OS threads instead ([`slot_threads`]). Call it first
-/// thing in `main`, before any other thread exists; a no-op after the first call.
+/// comes from whole slots on OS threads instead ([`slot_threads`]); inference code keeps
+/// off the pool altogether (e.g. [`super::ops::softmax_last_dim_inference`]), since a
+/// call into it from a slot thread waits on its one worker. Call it first thing in
+/// `main`, before any other thread exists; a no-op after the first call.
 pub fn configure_inference_threads() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
