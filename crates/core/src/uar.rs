@@ -269,6 +269,46 @@ mod tests {
     }
 
     #[test]
+    fn a_row_gets_the_same_probabilities_in_any_batch() {
+        // Continuous batching changes which episodes decide together; a learned trigger's
+        // decisions must not change with it (the agent's determinism claim).
+        let dims = UarDims {
+            history: 10,
+            obs: 96,
+            instr: 96,
+            outputs: 4,
+        };
+        let uar = UarBlock::new(dims, 0.3, 7).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let rows: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> = (0..17)
+            .map(|_| {
+                let mut v = |n| normal_vec(n, 1.0, &mut rng);
+                (v(10), v(96), v(96))
+            })
+            .collect();
+        fn input(r: &(Vec<f32>, Vec<f32>, Vec<f32>)) -> UarInput<'_> {
+            UarInput {
+                history: &r.0,
+                obs: &r.1,
+                instr: &r.2,
+            }
+        }
+        let all = uar
+            .probs(&rows.iter().map(input).collect::<Vec<_>>())
+            .unwrap();
+        for (i, r) in rows.iter().enumerate() {
+            assert_eq!(uar.probs(&[input(r)]).unwrap()[0], all[i], "row {i} alone");
+        }
+        let odd: Vec<usize> = (1..17).step_by(2).collect();
+        let some = uar
+            .probs(&odd.iter().map(|&i| input(&rows[i])).collect::<Vec<_>>())
+            .unwrap();
+        for (k, &i) in odd.iter().enumerate() {
+            assert_eq!(some[k], all[i], "row {i} among the odd rows");
+        }
+    }
+
+    #[test]
     fn forward_matches_formula() {
         let uar = UarBlock::new(dims(), 0.0, 0).unwrap();
         let w1 = Tensor::new(&[[1.0f32, 0.0], [0.0, 1.0], [1.0, 1.0]], &Device::Cpu).unwrap();
