@@ -198,9 +198,21 @@ fn occupied<E: NavEnv>(slots: &mut [Option<Running<E>>], i: usize) -> Result<&mu
         .ok_or_else(|| CoreError::config("agent", format!("slot {i} holds no episode")))
 }
 
-/// The episode in a slot when it waits for a model decision (its queue ran dry).
-fn waiting<E: NavEnv>(slot: &Option<Running<E>>) -> Option<&Running<E>> {
-    slot.as_ref().filter(|r| r.queue.is_empty())
+/// `act` requests for the current observations of `slots` (all occupied), in that order.
+fn act_requests<'a, E: NavEnv>(
+    running: &'a [Option<Running<E>>],
+    slots: &[usize],
+) -> Vec<ActRequest<'a, E::Obs>> {
+    slots
+        .iter()
+        .filter_map(|&i| {
+            let r = running.get(i)?.as_ref()?;
+            Some(ActRequest {
+                slot: i,
+                obs: &r.obs,
+            })
+        })
+        .collect()
 }
 
 impl Agent<'_> {
@@ -371,23 +383,12 @@ impl Agent<'_> {
         let n_out = self.modes.num_outputs();
         let lambda = self.trigger.effective_lambda().unwrap_or(1.0);
         let need: Vec<usize> = (0..running.len())
-            .filter(|&i| waiting(&running[i]).is_some())
+            .filter(|&i| running[i].as_ref().is_some_and(|r| r.queue.is_empty()))
             .collect();
         if need.is_empty() {
             return Ok(());
         }
-        let reqs: Vec<ActRequest<'_, M::Obs>> = running
-            .iter()
-            .enumerate()
-            .filter_map(|(i, r)| {
-                waiting(r).map(|r| ActRequest {
-                    slot: i,
-                    obs: &r.obs,
-                })
-            })
-            .collect();
-        let drafts = model.act(&reqs)?;
-        drop(reqs);
+        let drafts = model.act(&act_requests(running, &need))?;
         check_len("act", drafts.len(), need.len())?;
         let mut feats = Vec::with_capacity(need.len());
         let mut entropies = Vec::with_capacity(need.len());
@@ -463,22 +464,8 @@ impl Agent<'_> {
                 .collect::<Result<_>>()?;
             reasons = model.reason(&rreqs)?;
             check_len("reason", reasons.len(), rreqs.len())?;
-            let acts = {
-                let again: Vec<usize> = reasoners.iter().map(|&(k, _)| need[k]).collect();
-                let areqs: Vec<ActRequest<'_, M::Obs>> = running
-                    .iter()
-                    .enumerate()
-                    .filter(|(i, _)| again.contains(i))
-                    .filter_map(|(i, r)| {
-                        r.as_ref().map(|r| ActRequest {
-                            slot: i,
-                            obs: &r.obs,
-                        })
-                    })
-                    .collect();
-                check_len("act", areqs.len(), again.len())?;
-                model.act(&areqs)?
-            };
+            let again: Vec<usize> = reasoners.iter().map(|&(k, _)| need[k]).collect();
+            let acts = model.act(&act_requests(running, &again))?;
             check_len("act", acts.len(), reasoners.len())?;
             for (&(k, _), a) in reasoners.iter().zip(acts) {
                 let h = action_entropy(&a.distributions, self.cfg.entropy_bound);

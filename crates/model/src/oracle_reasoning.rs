@@ -225,6 +225,24 @@ impl OracleReasoner {
             *l = Some(at.clone());
         }
     }
+
+    /// Keeps every request's ground truth and returns the requests as the inner model's
+    /// (RGB only).
+    fn keep_all<'a>(
+        &mut self,
+        requests: &[ActRequest<'a, OracleObs>],
+    ) -> Vec<ActRequest<'a, RgbFrame>> {
+        for r in requests {
+            self.keep(r.slot, &r.obs.oracle);
+        }
+        requests
+            .iter()
+            .map(|r| ActRequest {
+                slot: r.slot,
+                obs: &r.obs.rgb,
+            })
+            .collect()
+    }
 }
 
 impl NavModel for OracleReasoner {
@@ -244,16 +262,7 @@ impl NavModel for OracleReasoner {
     }
 
     fn act(&mut self, requests: &[ActRequest<'_, OracleObs>]) -> adanav::Result<Vec<ActOutput>> {
-        for r in requests {
-            self.keep(r.slot, &r.obs.oracle);
-        }
-        let inner: Vec<ActRequest<'_, RgbFrame>> = requests
-            .iter()
-            .map(|r| ActRequest {
-                slot: r.slot,
-                obs: &r.obs.rgb,
-            })
-            .collect();
+        let inner = self.keep_all(requests);
         self.model.act(&inner)
     }
 
@@ -292,16 +301,7 @@ impl NavModel for OracleReasoner {
     }
 
     fn observe_all(&mut self, requests: &[ActRequest<'_, OracleObs>]) -> adanav::Result<()> {
-        for r in requests {
-            self.keep(r.slot, &r.obs.oracle);
-        }
-        let inner: Vec<ActRequest<'_, RgbFrame>> = requests
-            .iter()
-            .map(|r| ActRequest {
-                slot: r.slot,
-                obs: &r.obs.rgb,
-            })
-            .collect();
+        let inner = self.keep_all(requests);
         self.model.observe_all(&inner)
     }
 

@@ -614,13 +614,7 @@ impl NavModel for EmbeddedModel {
     }
 
     fn observe(&mut self, slot: usize, obs: &RgbFrame) -> adanav::Result<()> {
-        let net = &self.net;
-        let s = self
-            .slots
-            .get_mut(slot)
-            .ok_or_else(|| adanav::CoreError::config("observe", format!("no slot {slot}")))?;
-        s.reasoned = false;
-        Self::push_frame(net, s, obs).map_err(|e| core_err("observe", &s.episode_id, e))
+        self.observe_all(&[ActRequest { slot, obs }])
     }
 
     fn observe_all(&mut self, requests: &[ActRequest<'_, RgbFrame>]) -> adanav::Result<()> {
