@@ -2,8 +2,8 @@
 //!
 //! `--checkpoint` defaults to [`DEFAULT_CHECKPOINT`], a path inside the repository. An
 //! installed binary (`cargo install --path crates/cli`) run from another directory does
-//! not find it there, so the default checkpoint's files are compiled into the binary
-//! (a few MB) and, when the path does not exist, written once into a cache directory
+//! not find it there, so the files of the committed checkpoints of both pairings
+//! ([`crate::pairing`]) are compiled into the binary (1.8 MB each) and, when the path does not exist, written once into a cache directory
 //! (`$ADANAV_CACHE`, else `$XDG_CACHE_HOME/adanav`, else `~/.cache/adanav`) named by their
 //! digest, from where they load like any checkpoint. `$ADANAV_HOME` names a repository
 //! checkout to take the checkpoint from instead. A path the user gives is used as given.
@@ -14,23 +14,47 @@ use anyhow::Context;
 
 use adanav_model::embedded::EmbeddedModel;
 
-/// The committed embedded-model checkpoint (relative to the repository root).
-pub const DEFAULT_CHECKPOINT: &str = "models/vla-base";
+pub use crate::pairing::{DEFAULT_CHECKPOINT, VLA_BASE_CHECKPOINT};
 
-/// The default checkpoint's files, compiled in: (path inside the checkpoint, bytes).
-/// The config comes last, so an interrupted extraction leaves no directory that loads.
-const EMBEDDED: &[(&str, &[u8])] = &[
+/// One compiled-in checkpoint's files: (path inside the checkpoint, bytes). The config
+/// comes last, so an interrupted extraction leaves no directory that loads.
+type Files = &'static [(&'static str, &'static [u8])];
+
+/// The committed checkpoints of the two pairings, compiled in.
+const EMBEDDED: &[(&str, Files)] = &[
     (
-        "model.safetensors",
-        include_bytes!("../../../models/vla-base/model.safetensors"),
+        DEFAULT_CHECKPOINT,
+        &[
+            (
+                "model.safetensors",
+                include_bytes!("../../../models/vla-phase10/model.safetensors"),
+            ),
+            (
+                "tokenizer.json",
+                include_bytes!("../../../models/vla-phase10/tokenizer.json"),
+            ),
+            (
+                "config.json",
+                include_bytes!("../../../models/vla-phase10/config.json"),
+            ),
+        ],
     ),
     (
-        "tokenizer.json",
-        include_bytes!("../../../models/vla-base/tokenizer.json"),
-    ),
-    (
-        "config.json",
-        include_bytes!("../../../models/vla-base/config.json"),
+        VLA_BASE_CHECKPOINT,
+        &[
+            (
+                "model.safetensors",
+                include_bytes!("../../../models/vla-base/model.safetensors"),
+            ),
+            (
+                "tokenizer.json",
+                include_bytes!("../../../models/vla-base/tokenizer.json"),
+            ),
+            (
+                "config.json",
+                include_bytes!("../../../models/vla-base/config.json"),
+            ),
+        ],
     ),
 ];
 
@@ -53,14 +77,14 @@ fn cache_root() -> PathBuf {
     std::env::temp_dir().join("adanav-cache")
 }
 
-/// The directory holding the embedded default checkpoint, extracted on first use.
-fn extracted() -> anyhow::Result<PathBuf> {
+/// The directory holding the compiled-in checkpoint `checkpoint`, extracted on first use.
+fn extracted(checkpoint: &str, files: Files) -> anyhow::Result<PathBuf> {
     let mut d = adanav_model::digest::Digest::default();
-    for (name, bytes) in EMBEDDED {
+    for (name, bytes) in files {
         d.update(name.as_bytes());
         d.update(bytes);
     }
-    let name = Path::new(DEFAULT_CHECKPOINT)
+    let name = Path::new(checkpoint)
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| "checkpoint".into());
@@ -68,7 +92,7 @@ fn extracted() -> anyhow::Result<PathBuf> {
     if dir.join("config.json").is_file() {
         return Ok(dir);
     }
-    for (file, bytes) in EMBEDDED {
+    for (file, bytes) in files {
         let path = dir.join(file);
         if let Some(parent) = path.parent() {
             std::fs::create_dir_all(parent)
@@ -80,19 +104,25 @@ fn extracted() -> anyhow::Result<PathBuf> {
     Ok(dir)
 }
 
-/// Where `checkpoint` is: as given when it exists or is not the default; otherwise the
-/// default checkpoint from `$ADANAV_HOME` or the copy compiled into the binary.
+/// Where `checkpoint` is: as given when it exists or is not a committed checkpoint;
+/// otherwise that checkpoint from `$ADANAV_HOME` or the copy compiled into the binary.
 pub fn resolve(checkpoint: &Path) -> anyhow::Result<PathBuf> {
-    if checkpoint.exists() || checkpoint != Path::new(DEFAULT_CHECKPOINT) {
+    let Some((name, files)) = EMBEDDED
+        .iter()
+        .find(|(name, _)| checkpoint == Path::new(name))
+    else {
+        return Ok(checkpoint.to_path_buf());
+    };
+    if checkpoint.exists() {
         return Ok(checkpoint.to_path_buf());
     }
     if let Some(home) = std::env::var_os("ADANAV_HOME").filter(|v| !v.is_empty()) {
-        let p = PathBuf::from(home).join(DEFAULT_CHECKPOINT);
+        let p = PathBuf::from(home).join(name);
         if p.exists() {
             return Ok(p);
         }
     }
-    extracted()
+    extracted(name, files)
 }
 
 /// Loads the embedded model from `checkpoint` (resolved as [`resolve`] says).

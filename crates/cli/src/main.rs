@@ -14,6 +14,7 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 mod cmd;
 mod default_model;
 mod lock;
+mod pairing;
 mod study;
 
 /// AdaNav: uncertainty-adaptive reasoning for vision-language navigation (VLN-CE).
@@ -159,7 +160,7 @@ mod committed_configs {
                     .validate()
                     .unwrap_or_else(|e| panic!("{what}: {e}"));
                 pretrain += 1;
-            } else if name == "demo.toml" || name == "study.toml" {
+            } else if name == "demo.toml" || name.starts_with("study") {
                 let cfg = crate::study::read_config(Some(&path))
                     .unwrap_or_else(|e| panic!("{what}: {e:#}"));
                 cfg.train
@@ -187,6 +188,18 @@ mod committed_configs {
         seeds.sort_unstable();
         seeds.dedup();
         assert_eq!(seeds.len(), n, "two dataset configs share a root seed");
+    }
+
+    #[test]
+    fn the_demo_config_is_the_default() {
+        let demo = crate::study::read_config(Some(&config("demo.toml"))).unwrap();
+        assert_eq!(demo, crate::study::StudyConfig::default());
+        let study = crate::study::read_config(Some(&config("study.toml"))).unwrap();
+        assert_eq!(study.uar, None, "the full-size study trains its blocks");
+        assert_eq!(
+            study.train_episodes,
+            study.train.iterations * study.train.episodes_per_iteration
+        );
     }
 
     #[test]

@@ -26,11 +26,11 @@ use adanav::calibrate::CALIBRATION_FILE;
 use adanav::checkpoint::load_meta;
 use adanav::schedule::lambda_at;
 use adanav::{
-    calibrate_tau0, train, Calibration, CalibrationStatistic, ModeSetKind, TrainConfig,
-    TrainOptions, TriggerKind, UarBlock,
+    calibrate_tau0, train, Calibration, CalibrationStatistic, ModeSetKind, PriorConfig,
+    TrainConfig, TrainOptions, TriggerKind, UarBlock,
 };
 use adanav_eval::EpisodeRecord;
-use adanav_model::embedded::EmbeddedModel;
+use adanav_model::embedded::{EmbeddedModel, GenerationConfig};
 use adanav_model::eval::{read_records, run_eval, EvalOptions, LearnedPolicy, Reasoning};
 use adanav_model::{ParserConfig, SimEnvSource};
 
@@ -43,8 +43,11 @@ pub struct StudyConfig {
     /// Dataset directory (`adanav generate --out`; generated with the defaults when
     /// missing; default `data/default`).
     pub data: PathBuf,
-    /// Embedded-model checkpoint (default `models/vla-base`).
+    /// Embedded-model checkpoint (default `models/vla-phase10`, the default pairing's).
     pub checkpoint: PathBuf,
+    /// Decode reasoning clauses as instruction spans (default true, the default pairing's;
+    /// `adanav_model::embedded::span`).
+    pub instruction_spans: bool,
     /// val_seen episodes run without reasoning to calibrate tau0 (default 40).
     pub calibration_episodes: usize,
     /// Percentile of per-episode maxima that sets tau0 (default 85).
@@ -52,8 +55,12 @@ pub struct StudyConfig {
     /// The per-step value whose per-episode maxima are calibrated (default `h_score`, the
     /// prior's input; `step_entropy` is the paper's wording).
     pub calibration_statistic: CalibrationStatistic,
-    /// First N train episodes the UAR block trains on (default 12).
+    /// Train episodes the UAR block trains on (default 12): the first N of the mix below.
     pub train_episodes: usize,
+    /// Share of RxR-style episodes among them, in [0, 1]: the paper trains on R2R and RxR
+    /// together (default 0: R2R-style only). The two styles are interleaved in a fixed
+    /// order (`mixed_train_episodes`), so every prefix holds about this share.
+    pub train_rxr_share: f64,
     /// First N val_unseen episodes evaluated (default 50).
     pub eval_episodes: usize,
     /// Interval of the fixed-interval baseline, decision steps (default 5).
@@ -66,8 +73,35 @@ pub struct StudyConfig {
     pub gif_max_frames: usize,
     /// Env step cap per episode (default 500, VLN-CE's).
     pub max_steps: usize,
+    /// A committed UAR run directory (holding `main/` and `rl_only/` training runs and
+    /// `provenance.json`) evaluated instead of training the two arms (default
+    /// `models/uar-phase10`, the full-size study's). `adanav demo --retrain` trains fresh
+    /// ones at this config's size; `uar = "train"` in a config trains them.
+    #[serde(with = "uar_source")]
+    pub uar: Option<PathBuf>,
     /// What `adanav ablate` sweeps.
     pub ablate: AblateConfig,
+}
+
+/// `uar` in files: a directory, or `"train"` for none (TOML has no null).
+mod uar_source {
+    use std::path::PathBuf;
+
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &Option<PathBuf>, s: S) -> Result<S::Ok, S::Error> {
+        match v {
+            Some(p) => s.serialize_str(&p.to_string_lossy()),
+            None => s.serialize_str(TRAIN),
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<PathBuf>, D::Error> {
+        let text = String::deserialize(d)?;
+        Ok((text != TRAIN).then(|| PathBuf::from(text)))
+    }
+
+    const TRAIN: &str = "train";
 }
 
 /// The sweeps of `adanav ablate`.
@@ -85,6 +119,13 @@ pub struct AblateConfig {
     /// RxR-style val_unseen episodes of the zero-shot cross-dataset run (Table 2; default
     /// the same as `eval_episodes` when 0).
     pub cross_dataset_episodes: usize,
+    /// The data-scale study: fractions of `train_episodes` (and of `iterations`, so each
+    /// arm visits its episodes as often as the main arm) that smaller arms train on, as the
+    /// paper's 1K / 2K / 3K rows (default [1/3, 2/3]; the main arm is the full set).
+    pub data_scales: Vec<f64>,
+    /// Compare the prior in nats (the paper's delta 0.2, sigma 0.15) with the main arm's
+    /// units (default true).
+    pub prior_units: bool,
 }
 
 impl Default for AblateConfig {
@@ -95,6 +136,8 @@ impl Default for AblateConfig {
             sigmas: vec![0.05, 0.10, 0.15, 0.20, 0.25, 0.30],
             modes: true,
             cross_dataset_episodes: 0,
+            data_scales: vec![1.0 / 3.0, 2.0 / 3.0],
+            prior_units: true,
         }
     }
 }
@@ -104,11 +147,13 @@ impl Default for StudyConfig {
         StudyConfig {
             seed: 0,
             data: PathBuf::from("data/default"),
-            checkpoint: PathBuf::from(crate::cmd::eval::DEFAULT_CHECKPOINT),
+            checkpoint: PathBuf::from(crate::pairing::DEFAULT_CHECKPOINT),
+            instruction_spans: true,
             calibration_episodes: 40,
             calibration_percentile: 85.0,
             calibration_statistic: CalibrationStatistic::default(),
             train_episodes: 12,
+            train_rxr_share: 0.0,
             eval_episodes: 50,
             interval: 5,
             batch: 16,
@@ -117,11 +162,56 @@ impl Default for StudyConfig {
                 episodes_per_iteration: 2,
                 group_size: 4,
                 checkpoint_every: 1,
+                modes: crate::pairing::Pairing::Default.modes(),
+                prior: PriorConfig::in_spreads(),
                 ..TrainConfig::default()
             },
             gif_max_frames: 120,
             max_steps: 500,
+            uar: Some(PathBuf::from(COMMITTED_UAR)),
             ablate: AblateConfig::default(),
+        }
+    }
+}
+
+/// Overrides of the study config shared by `demo` and `ablate`.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct StudyOverrides {
+    /// `vla-base`: the earlier pairing (models/vla-base, all three modes, free decoding)
+    /// instead of the config's checkpoint, modes and decoding; implies --retrain.
+    #[arg(long, value_enum)]
+    pub pairing: Option<crate::pairing::Pairing>,
+    /// `nats`: the prior's delta 0.2 and sigma 0.15 in nats, as the paper states them,
+    /// instead of the config's (by default 1 and 0.75 calibrated spreads); implies --retrain.
+    #[arg(long, value_enum)]
+    pub prior_units: Option<crate::cmd::eval::PriorUnitsArg>,
+    /// Train the UAR blocks instead of evaluating the committed ones (at the config's size).
+    #[arg(long)]
+    pub retrain: bool,
+}
+
+impl StudyOverrides {
+    /// Applies the flags to `cfg`.
+    pub fn apply(&self, cfg: &mut StudyConfig) {
+        if let Some(p) = self.pairing {
+            cfg.checkpoint = PathBuf::from(p.checkpoint());
+            cfg.train.modes = p.modes();
+            cfg.instruction_spans = p.instruction_spans();
+            if p != crate::pairing::Pairing::Default {
+                cfg.uar = None;
+            }
+        }
+        if let Some(u) = self.prior_units {
+            let tau0 = cfg.train.prior.tau0;
+            cfg.train.prior = match u {
+                crate::cmd::eval::PriorUnitsArg::Spread => PriorConfig::in_spreads(),
+                crate::cmd::eval::PriorUnitsArg::Nats => PriorConfig::default(),
+            };
+            cfg.train.prior.tau0 = tau0;
+            cfg.uar = None;
+        }
+        if self.retrain {
+            cfg.uar = None;
         }
     }
 }
@@ -137,6 +227,14 @@ pub fn read_config(path: Option<&Path>) -> anyhow::Result<StudyConfig> {
         None => StudyConfig::default(),
     })
 }
+
+/// The committed UAR blocks of the full-size study with the default pairing (relative to
+/// the repository root).
+pub const COMMITTED_UAR: &str = "models/uar-phase10";
+
+/// The file in a committed UAR directory that says how its blocks were trained (command,
+/// config, seed, time) and for which model (`model_id`, the model's identity digest).
+pub const PROVENANCE_FILE: &str = "provenance.json";
 
 /// A running study: its directory, config, model and progress display.
 pub struct Study {
@@ -161,6 +259,57 @@ pub fn split_file(data: &Path, style: &str, split: &str) -> PathBuf {
         split.to_string()
     };
     data.join(style).join(split).join(format!("{stem}.json.gz"))
+}
+
+/// The first `n` training episodes of a mix of the R2R-style and RxR-style train splits
+/// with `rxr_share` of RxR-style ones: episode `i` (0-based) of the mix is RxR-style when
+/// `floor((i + 1) share) > floor(i share)`, so each prefix holds `floor(len share)` of
+/// them, spread evenly; within a style the split's order is kept, and RxR-style ids get
+/// the prefix `rxr-`. Short splits are an error naming the file.
+pub fn mixed_train_episodes(
+    data: &Path,
+    n: usize,
+    rxr_share: f64,
+) -> anyhow::Result<Vec<adanav_sim::episode::Episode>> {
+    if !(0.0..=1.0).contains(&rxr_share) {
+        bail!("train_rxr_share = {rxr_share}: must be in [0, 1]");
+    }
+    let n_rxr = (n as f64 * rxr_share).floor() as usize;
+    let read = |style: &str, want: usize| -> anyhow::Result<Vec<adanav_sim::episode::Episode>> {
+        if want == 0 {
+            return Ok(Vec::new());
+        }
+        let path = split_file(data, style, "train");
+        let file = adanav_sim::read_episodes(&path)
+            .with_context(|| format!("reading {}", path.display()))?;
+        if file.episodes.len() < want {
+            bail!(
+                "{} holds {} episodes, the study asks for {want} (train_episodes x its share): \
+                 generate a larger dataset or lower train_episodes",
+                path.display(),
+                file.episodes.len()
+            );
+        }
+        Ok(file.episodes.into_iter().take(want).collect())
+    };
+    let mut r2r = read("r2r", n - n_rxr)?.into_iter();
+    // The two splits number their episodes alike; rollout seeds derive from the id, so the
+    // RxR-style ones are renamed `rxr-<id>` in the mix.
+    let mut rxr = read("rxr", n_rxr)?.into_iter().map(|mut e| {
+        e.episode_id = adanav_sim::Id(format!("rxr-{}", e.episode_id));
+        e
+    });
+    let mut out = Vec::with_capacity(n);
+    for i in 0..n {
+        let is_rxr = ((i + 1) as f64 * rxr_share).floor() > (i as f64 * rxr_share).floor();
+        let next = if is_rxr { rxr.next() } else { r2r.next() };
+        // Rounding can leave one style a step short; take the other.
+        match next.or_else(|| r2r.next()).or_else(|| rxr.next()) {
+            Some(e) => out.push(e),
+            None => break,
+        }
+    }
+    Ok(out)
 }
 
 /// A variant's directory name: its name with `/` dropped and spaces as `_` ("w/o RL" ->
@@ -209,7 +358,11 @@ impl Study {
         }
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         adanav_sim::write_atomic(&cfg_path, serde_json::to_string_pretty(&cfg)?.as_bytes())?;
-        let model = crate::default_model::load(&cfg.checkpoint)?;
+        let mut model = crate::default_model::load(&cfg.checkpoint)?;
+        model.set_generation(GenerationConfig {
+            instruction_spans: cfg.instruction_spans,
+            ..GenerationConfig::default()
+        });
         Ok(Study {
             dir: dir.to_path_buf(),
             cfg,
@@ -352,6 +505,19 @@ impl Study {
     /// Stage 3: trains the UAR block of arm `arm` (e.g. "main", "sigma_0.1") with `cfg`
     /// into `train/<arm>`, resuming a partial run; returns the run directory.
     pub fn train_arm(&mut self, arm: &str, cfg: &TrainConfig) -> anyhow::Result<PathBuf> {
+        let (n, share) = (self.cfg.train_episodes, self.cfg.train_rxr_share);
+        self.train_arm_on(arm, cfg, n, share)
+    }
+
+    /// [`Study::train_arm`] on the first `episodes` of the training mix with `rxr_share`
+    /// RxR-style episodes (the data-scale and cross-dataset ablations).
+    pub fn train_arm_on(
+        &mut self,
+        arm: &str,
+        cfg: &TrainConfig,
+        episodes: usize,
+        rxr_share: f64,
+    ) -> anyhow::Result<PathBuf> {
         let run = self.dir.join("train").join(arm);
         let done = load_meta(&run)
             .ok()
@@ -363,11 +529,7 @@ impl Study {
         }
         std::fs::create_dir_all(&run)?;
         cfg.validate().context("checking the training config")?;
-        let episodes = split_file(&self.cfg.data, "r2r", "train");
-        let file = adanav_sim::read_episodes(&episodes)
-            .with_context(|| format!("reading {}", episodes.display()))?;
-        let mut eps = file.episodes;
-        eps.truncate(self.cfg.train_episodes);
+        let eps = mixed_train_episodes(&self.cfg.data, episodes, rxr_share)?;
         let source = SimEnvSource::new(eps, self.sim_config())?;
         let t = Instant::now();
         let b = bar(cfg.iterations as u64, &format!("train {arm}"));
@@ -399,6 +561,43 @@ impl Study {
         Ok(run)
     }
 
+    /// The training run of arm `arm`: the committed one in `cfg.uar` when the config names
+    /// one (checked to come from this model), else [`Study::train_arm`].
+    pub fn trained_arm(&mut self, arm: &str, cfg: &TrainConfig) -> anyhow::Result<PathBuf> {
+        let Some(dir) = self.cfg.uar.clone() else {
+            return self.train_arm(arm, cfg);
+        };
+        let prov_path = dir.join(PROVENANCE_FILE);
+        let text = std::fs::read_to_string(&prov_path).with_context(|| {
+            format!(
+                "reading {} (the committed UAR blocks; pass --retrain to train new ones)",
+                prov_path.display()
+            )
+        })?;
+        let prov: serde_json::Value = serde_json::from_str(&text)
+            .with_context(|| format!("parsing {}", prov_path.display()))?;
+        let id = self
+            .model
+            .identity()
+            .context("digesting the model's weights")?;
+        if prov.get("model_id") != Some(&id) {
+            bail!(
+                "{}: the committed UAR blocks were trained with another model than {} \
+                 (field model_id): pass --retrain to train blocks for this one",
+                prov_path.display(),
+                self.cfg.checkpoint.display()
+            );
+        }
+        let run = dir.join(arm);
+        if load_meta(&run)
+            .with_context(|| format!("reading {}", run.display()))?
+            .is_none()
+        {
+            bail!("{} holds no checkpoint.json: pass --retrain", run.display());
+        }
+        Ok(run)
+    }
+
     /// The trained policy of a run directory as an evaluation trigger of `kind`.
     pub fn policy(&self, run: &Path, kind: TriggerKind) -> anyhow::Result<LearnedPolicy> {
         let meta = load_meta(run)
@@ -421,7 +620,7 @@ impl Study {
     pub fn train_config(&self, cal: &Calibration) -> TrainConfig {
         let mut cfg = self.cfg.train.clone();
         cfg.seed = self.cfg.seed;
-        cfg.prior.tau0 = cal.tau0;
+        cfg.prior = cal.apply(cfg.prior);
         cfg
     }
 }

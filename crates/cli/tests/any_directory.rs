@@ -76,7 +76,7 @@ fn the_default_checkpoint_loads_outside_the_repository() {
         .file_name()
         .unwrap()
         .to_string_lossy()
-        .starts_with("vla-base-"));
+        .starts_with("vla-phase10-"));
     assert!(dir.join("config.json").is_file());
     // The same model as the repository's copy.
     let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
@@ -86,7 +86,7 @@ fn the_default_checkpoint_loads_outside_the_repository() {
         cache.path(),
         &episodes,
         &out2,
-        Some(&repo.join("models/vla-base")),
+        Some(&repo.join("models/vla-phase10")),
     );
     assert_eq!(records(&out), records(&out2));
     // A second run reuses the extracted copy.

@@ -96,7 +96,18 @@ fn demo_pipeline_writes_a_complete_report_and_resumes() {
         );
     }
     std::fs::write(root.join("demo.toml"), DEMO).unwrap();
-    adanav(&["demo", "--config", "demo.toml", "--out", "report"], root);
+    // --retrain: the committed UAR blocks belong to the committed model, not this one.
+    adanav(
+        &[
+            "demo",
+            "--config",
+            "demo.toml",
+            "--out",
+            "report",
+            "--retrain",
+        ],
+        root,
+    );
     let report = root.join("report");
     for f in [
         "results.md",
@@ -173,6 +184,7 @@ fn demo_pipeline_writes_a_complete_report_and_resumes() {
             "--out",
             "report",
             "--resume",
+            "--retrain",
         ],
         root,
     );
@@ -182,7 +194,14 @@ fn demo_pipeline_writes_a_complete_report_and_resumes() {
     assert_eq!(again["tables"], json["tables"]);
     // Without --resume the existing study is refused.
     let out = Command::new(env!("CARGO_BIN_EXE_adanav"))
-        .args(["demo", "--config", "demo.toml", "--out", "report"])
+        .args([
+            "demo",
+            "--config",
+            "demo.toml",
+            "--out",
+            "report",
+            "--retrain",
+        ])
         .current_dir(root)
         .output()
         .unwrap();

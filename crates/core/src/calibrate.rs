@@ -18,7 +18,7 @@ use std::path::Path;
 use adanav_eval::EpisodeRecord;
 use serde::{Deserialize, Serialize};
 
-use crate::config::CalibrationStatistic;
+use crate::config::{CalibrationStatistic, PriorConfig};
 use crate::error::{CoreError, Result};
 use crate::history::{EntropyHistory, HistoryConfig};
 use crate::io::{read_json, write_json};
@@ -43,6 +43,11 @@ pub struct Calibration {
     /// used the step entropy).
     #[serde(default = "step_entropy")]
     pub statistic: CalibrationStatistic,
+    /// Population standard deviation of the per-episode maxima, nats: the unit of the
+    /// prior's delta and sigma when `PriorConfig::units` is `spread` (0 in files written
+    /// before it existed: recalibrate to use spread units).
+    #[serde(default)]
+    pub spread: f64,
 }
 
 fn step_entropy() -> CalibrationStatistic {
@@ -134,7 +139,11 @@ pub fn calibrate_tau0(
             ),
         });
     }
+    let n = maxima.len() as f64;
+    let mean = maxima.iter().sum::<f64>() / n;
+    let spread = (maxima.iter().map(|m| (m - mean).powi(2)).sum::<f64>() / n).sqrt();
     Ok(Calibration {
+        spread,
         tau0: percentile_linear(&maxima, percentile)?,
         percentile,
         episodes: maxima.len(),
@@ -145,6 +154,15 @@ pub fn calibrate_tau0(
 }
 
 impl Calibration {
+    /// `prior` with this calibration's tau0 and spread.
+    pub fn apply(&self, prior: PriorConfig) -> PriorConfig {
+        PriorConfig {
+            tau0: self.tau0,
+            spread: self.spread,
+            ..prior
+        }
+    }
+
     /// Writes the calibration as JSON, atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
         write_json(path, self)
@@ -200,6 +218,13 @@ mod tests {
         ];
         let c = calibrate_tau0(&recs, 50.0, CalibrationStatistic::StepEntropy).unwrap();
         assert_eq!((c.tau0, c.episodes, c.skipped), (1.0, 3, 1));
+        // Maxima 0.5, 1.0, 2.0: mean 7/6, population variance ((2/3)^2 + (1/6)^2 +
+        // (5/6)^2) / 3 = 7/18.
+        assert!(
+            (c.spread - (7.0f64 / 18.0).sqrt()).abs() < 1e-12,
+            "{}",
+            c.spread
+        );
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join(CALIBRATION_FILE);
         c.save(&p).unwrap();

@@ -9,6 +9,22 @@ use crate::error::{CoreError, Result};
 use crate::history::HistoryConfig;
 use crate::mode::ModeSetKind;
 
+/// The units `delta` and `sigma` are given in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PriorUnits {
+    /// Nats of action entropy, as the paper states them (delta 0.2, sigma 0.15 for a 7B
+    /// VLM) (default).
+    #[default]
+    Nats,
+    /// Multiples of `spread`, the standard deviation of the calibrated per-episode maxima
+    /// ([`crate::Calibration::spread`]): the thresholds follow the base model's own
+    /// entropy distribution. A small model whose H_score spans 0.45-0.6 nats never reaches
+    /// the second or third centre at the paper's nats, so its prior only ever proposes the
+    /// first mode.
+    Spread,
+}
+
 /// The uncertainty prior (Eq. 8).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -16,22 +32,85 @@ pub struct PriorConfig {
     /// tau0, nats: the uncertainty threshold; normally replaced by the calibrated value
     /// (default: 1.0, a placeholder until `calibrate` has run).
     pub tau0: f64,
-    /// delta, nats: spacing of the output centres (default: 0.2).
+    /// delta: spacing of the output centres, in `units` (default: 0.2).
     pub delta: f64,
-    /// sigma, nats: width of the Laplace-shaped bumps (default: 0.15).
+    /// sigma: width of the Laplace-shaped bumps, in `units` (default: 0.15).
     pub sigma: f64,
     /// Where the centres sit, in units of delta: `tau_k = tau0 + (k + centre_offset) delta`
     /// (default: -0.5, so the no-reasoning and first-mode centres straddle tau0 and the
     /// prior's argmax starts to reason exactly where H_score crosses tau0; 0 is the literal
     /// reading of Eq. 8, with tau0 the no-reasoning centre and the switch at tau0 + delta / 2).
     pub centre_offset: f64,
+    /// Units of `delta` and `sigma` (default: nats, the paper's).
+    pub units: PriorUnits,
+    /// The calibrated spread, nats, that `spread` units multiply (set from the calibration
+    /// with tau0; unused in nats) (default: 1.0).
+    pub spread: f64,
 }
 
 impl PriorConfig {
+    /// The thresholds in units of the calibrated spread: delta 1 spread, sigma 0.75
+    /// spread (the paper's sigma / delta ratio), tau0 and spread from the calibration. The
+    /// study's default for the embedded model.
+    pub fn in_spreads() -> PriorConfig {
+        PriorConfig {
+            delta: 1.0,
+            sigma: 0.75,
+            units: PriorUnits::Spread,
+            ..PriorConfig::default()
+        }
+    }
+
+    /// The scale `delta` and `sigma` are multiplied by to give nats.
+    fn scale(&self) -> f64 {
+        match self.units {
+            PriorUnits::Nats => 1.0,
+            PriorUnits::Spread => self.spread,
+        }
+    }
+
+    /// delta in nats.
+    pub fn delta_nats(&self) -> f64 {
+        self.delta * self.scale()
+    }
+
+    /// sigma in nats.
+    pub fn sigma_nats(&self) -> f64 {
+        self.sigma * self.scale()
+    }
+
     /// The H_score above which the prior's most probable output is the first mode rather
     /// than no reasoning: the midpoint of their centres, `tau0 + (centre_offset + 1/2) delta`.
     pub fn reasoning_threshold(&self) -> f64 {
-        self.tau0 + (self.centre_offset + 0.5) * self.delta
+        self.tau0 + (self.centre_offset + 0.5) * self.delta_nats()
+    }
+
+    /// Checks delta, sigma and spread; the error names the field (`prior.<name>`).
+    pub fn validate(&self) -> Result<()> {
+        let unit = match self.units {
+            PriorUnits::Nats => "nats",
+            PriorUnits::Spread => "spreads",
+        };
+        if !(self.sigma.is_finite() && self.sigma > 0.0) {
+            return Err(CoreError::config(
+                "prior.sigma",
+                format!("must be > 0 {unit}"),
+            ));
+        }
+        if !(self.delta.is_finite() && self.delta >= 0.0) {
+            return Err(CoreError::config(
+                "prior.delta",
+                format!("must be >= 0 {unit}"),
+            ));
+        }
+        if self.units == PriorUnits::Spread && !(self.spread.is_finite() && self.spread > 0.0) {
+            return Err(CoreError::config(
+                "prior.spread",
+                "must be > 0 nats with units = \"spread\" (calibrate first: the calibration \
+                 sets it)",
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -42,6 +121,8 @@ impl Default for PriorConfig {
             delta: 0.2,
             sigma: 0.15,
             centre_offset: -0.5,
+            units: PriorUnits::Nats,
+            spread: 1.0,
         }
     }
 }
@@ -420,9 +501,7 @@ impl TrainConfig {
                 "must be > 0 tokens",
             ));
         }
-        if self.prior.sigma.is_nan() || self.prior.sigma <= 0.0 {
-            return Err(CoreError::config("train.prior.sigma", "must be > 0 nats"));
-        }
+        self.prior.validate()?;
         if !(self.entropy_coef.is_finite() && self.entropy_coef >= 0.0) {
             return Err(CoreError::config(
                 "train.entropy_coef",

@@ -47,8 +47,8 @@ pub use agent::{rollout_seed, Agent, DecisionSample, Rollout, StepDecision, Stre
 pub use calibrate::{calibrate_tau0, Calibration};
 pub use config::{
     AgentConfig, CalibrationConfig, CalibrationStatistic, CostReference, LengthBasis,
-    NoSuccessRule, PriorConfig, RewardConfig, ScheduleConfig, ScheduleKind, Selection, TrainConfig,
-    TriggerConfig, TriggerKind, UarConfig,
+    NoSuccessRule, PriorConfig, PriorUnits, RewardConfig, ScheduleConfig, ScheduleKind, Selection,
+    TrainConfig, TriggerConfig, TriggerKind, UarConfig,
 };
 pub use entropy::{action_entropy, ActionEntropy, EntropyBound, TokenDistributions};
 pub use env::{EnvSource, NavEnv};

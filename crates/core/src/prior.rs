@@ -10,6 +10,10 @@
 //! threshold the calibration sets ("reason once uncertainty exceeds tau0"). Why it matters:
 //! with the literal reading and tau0 calibrated on step-entropy maxima, the embedded model's
 //! prior reasoned at none of 62,339 val_unseen decisions (BENCHMARKS.md).
+//!
+//! delta and sigma are nats by default, as in the paper. With `units = spread` they are
+//! multiples of the calibrated spread of per-episode maxima (`PriorConfig::units`), so that
+//! a model whose entropies are smaller than a 7B VLM's still meets every centre.
 
 use crate::config::PriorConfig;
 
@@ -19,8 +23,8 @@ pub fn prior_probs(cfg: &PriorConfig, h_score: f64, num_outputs: usize) -> Vec<f
     let h = if h_score.is_finite() { h_score } else { 0.0 };
     let logits: Vec<f64> = (0..num_outputs)
         .map(|k| {
-            let tau = cfg.tau0 + (k as f64 + cfg.centre_offset) * cfg.delta;
-            -(h - tau).abs() / cfg.sigma
+            let tau = cfg.tau0 + (k as f64 + cfg.centre_offset) * cfg.delta_nats();
+            -(h - tau).abs() / cfg.sigma_nats()
         })
         .collect();
     let m = logits.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -40,6 +44,7 @@ mod tests {
             delta: 0.2,
             sigma: 0.15,
             centre_offset: 0.0,
+            ..PriorConfig::default()
         };
         // H_score = 1.1, taus 1.0, 1.2, 1.4, 1.6: distances 0.1, 0.1, 0.3, 0.5.
         // Weights exp(-d/0.15): e^-0.6667 = 0.513417, 0.513417, e^-2 = 0.135335,
@@ -79,5 +84,53 @@ mod tests {
         assert!(p[0] > p[1]);
         let p = prior_probs(&literal, 0.71, 4);
         assert!(p[1] > p[0]);
+    }
+
+    #[test]
+    fn spread_units_scale_delta_and_sigma() {
+        let nats = PriorConfig {
+            tau0: 0.5,
+            delta: 0.04,
+            sigma: 0.03,
+            ..PriorConfig::default()
+        };
+        let spread = PriorConfig {
+            delta: 1.0,
+            sigma: 0.75,
+            units: crate::config::PriorUnits::Spread,
+            spread: 0.04,
+            ..nats
+        };
+        for h in [0.3, 0.49, 0.52, 0.6, 0.9] {
+            let (a, b) = (prior_probs(&nats, h, 4), prior_probs(&spread, h, 4));
+            for (x, y) in a.iter().zip(&b) {
+                assert!((x - y).abs() < 1e-12, "{h}: {a:?} vs {b:?}");
+            }
+        }
+        assert!((spread.reasoning_threshold() - 0.5).abs() < 1e-12);
+        // At the paper's nats, an H_score range of 0.45-0.6 never reaches the second mode's
+        // centre (tau0 + 1.5 delta = 0.8); in spread units it does.
+        let paper = PriorConfig {
+            tau0: 0.5,
+            ..PriorConfig::default()
+        };
+        let argmax = |p: Vec<f64>| {
+            p.iter()
+                .enumerate()
+                .max_by(|a, b| a.1.total_cmp(b.1))
+                .map(|(i, _)| i)
+                .unwrap()
+        };
+        assert_eq!(argmax(prior_probs(&paper, 0.6, 4)), 1);
+        assert_eq!(argmax(prior_probs(&spread, 0.56, 4)), 2);
+        assert_eq!(argmax(prior_probs(&spread, 0.6, 4)), 3);
+        assert!(spread.validate().is_ok());
+        let e = PriorConfig {
+            spread: 0.0,
+            ..spread
+        }
+        .validate()
+        .unwrap_err();
+        assert!(e.to_string().contains("prior.spread"), "{e}");
     }
 }

@@ -217,6 +217,7 @@ mod tests {
             delta: 0.2,
             sigma: 0.15,
             centre_offset: 0.0,
+            ..PriorConfig::default()
         };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         // H_score = 1.0: prior weights [1, e^-1.3333 = 0.263597] -> [0.791391, 0.208609].

@@ -27,6 +27,7 @@ use super::openai_args::{sim_config, OpenAiArgs};
 /// The committed embedded-model checkpoint (found wherever the binary runs; see
 /// [`crate::default_model`]).
 pub use crate::default_model::DEFAULT_CHECKPOINT;
+use crate::pairing::{spans, Pairing};
 
 /// Base model.
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -70,9 +71,14 @@ pub struct Args {
     /// Dataset directory (`adanav generate --out`) when --episodes is not given.
     #[arg(long, default_value = "data/default")]
     pub data: PathBuf,
-    /// Embedded-model checkpoint directory (`adanav pretrain --out`).
-    #[arg(long, default_value = DEFAULT_CHECKPOINT)]
-    pub checkpoint: PathBuf,
+    /// The checkpoint, modes and decoding used unless --checkpoint, --modes or
+    /// --[no-]instruction-spans say otherwise: `default` (models/vla-phase10, summary,
+    /// instruction spans: the best measured) or `vla-base` (the earlier default).
+    #[arg(long, value_enum, default_value = "default")]
+    pub pairing: Pairing,
+    /// Embedded-model checkpoint directory (`adanav pretrain --out`; default: the pairing's).
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
     /// gt file (default: `<episodes>_gt.json.gz` beside the episodes file).
     #[arg(long)]
     pub gt: Option<PathBuf>,
@@ -87,9 +93,14 @@ pub struct Args {
     /// calibration.json (tau0) for --reasoning prior without --uar.
     #[arg(long)]
     pub calibration: Option<PathBuf>,
-    /// Enabled reasoning modes.
-    #[arg(long, value_enum, default_value = "all")]
-    pub modes: ModesArg,
+    /// Units of the prior's delta and sigma with --calibration (a trained run's own prior
+    /// is used as trained).
+    #[arg(long, value_enum, default_value = "spread")]
+    pub prior_units: PriorUnitsArg,
+    /// Enabled reasoning modes (default: the pairing's with --model embedded, all three
+    /// with --model openai).
+    #[arg(long, value_enum)]
+    pub modes: Option<ModesArg>,
     /// Only the first N episodes.
     #[arg(long)]
     pub limit: Option<usize>,
@@ -112,9 +123,21 @@ pub struct Args {
     pub reasoning_text: ReasoningTextArg,
     /// Decode the clause a reasoning text names after "now :" as a verbatim span of the
     /// instruction, chosen by the model (embedded model only; see
-    /// adanav_model::embedded::span).
-    #[arg(long)]
+    /// adanav_model::embedded::span; on in the default pairing).
+    #[arg(long, conflicts_with = "no_instruction_spans")]
     pub instruction_spans: bool,
+    /// Free decoding of reasoning texts even where the pairing uses instruction spans.
+    #[arg(long)]
+    pub no_instruction_spans: bool,
+}
+
+/// The prior's units with `--reasoning prior --calibration`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PriorUnitsArg {
+    /// delta 1 and sigma 0.75 calibrated spreads (the default).
+    Spread,
+    /// delta 0.2 and sigma 0.15 nats (the paper's literal values).
+    Nats,
 }
 
 /// Source of the reasoning texts.
@@ -143,7 +166,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     // One process per output directory (its records and checkpoints would mix).
     let _lock = crate::lock::DirLock::acquire(&args.out)?;
-    let mut modes = modes_kind(args.modes);
+    let mut modes = match (args.modes, args.model) {
+        (Some(m), _) => modes_kind(m),
+        (None, ModelArg::Embedded) => args.pairing.modes(),
+        (None, ModelArg::Openai) => ModeSetKind::All,
+    };
     let (reasoning, policy) = match args.reasoning.as_str() {
         "prior" | "learned" | "adanav" => {
             let (policy, trained_modes) = learned_policy(&args)?;
@@ -175,9 +202,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         model_id: serde_json::Value::Null,
     };
     if let ModelArg::Embedded = args.model {
-        let mut model = crate::default_model::load(&args.checkpoint)?;
+        let checkpoint = args
+            .checkpoint
+            .clone()
+            .unwrap_or_else(|| PathBuf::from(args.pairing.checkpoint()));
+        let mut model = crate::default_model::load(&checkpoint)?;
         model.set_generation(GenerationConfig {
-            instruction_spans: args.instruction_spans,
+            instruction_spans: spans(
+                args.pairing,
+                args.instruction_spans,
+                args.no_instruction_spans,
+            ),
             ..GenerationConfig::default()
         });
         opts.sim = model.sim_config();
@@ -228,6 +263,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             summary.ran, summary.skipped, summary.parse_failures
         );
         return Ok(());
+    }
+    if args.checkpoint.is_some() {
+        bail!("--checkpoint needs --model embedded (the OpenAI backend's model is the server's)");
     }
     if args.instruction_spans {
         bail!("--instruction-spans needs --model embedded (it constrains the embedded model's decoding)");
@@ -345,10 +383,17 @@ fn learned_policy(args: &Args) -> anyhow::Result<(LearnedPolicy, Option<ModeSetK
         (TriggerKind::PriorOnly, Some(p)) => {
             let cal = Calibration::load(p)
                 .with_context(|| format!("reading {} (run adanav calibrate)", p.display()))?;
-            let prior = PriorConfig {
-                tau0: cal.tau0,
-                ..PriorConfig::default()
+            let units = match args.prior_units {
+                PriorUnitsArg::Spread => PriorConfig::in_spreads(),
+                PriorUnitsArg::Nats => PriorConfig::default(),
             };
+            let prior = cal.apply(units);
+            prior.validate().with_context(|| {
+                format!(
+                    "{} (recalibrate with this version, or pass --prior-units nats)",
+                    p.display()
+                )
+            })?;
             Ok((
                 LearnedPolicy {
                     kind,

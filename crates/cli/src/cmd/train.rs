@@ -16,8 +16,11 @@ use adanav::checkpoint::CHECKPOINT_FILE;
 use adanav::{train, Calibration, TrainConfig, TrainOptions};
 use adanav_model::{OpenAiModel, SimEnvSource};
 
+use adanav_model::embedded::GenerationConfig;
+
 use super::eval::ModelArg;
 use super::openai_args::{sim_config, OpenAiArgs};
+use crate::pairing::Pairing;
 
 /// Arguments of `adanav train`.
 #[derive(clap::Args, Debug)]
@@ -30,9 +33,14 @@ pub struct Args {
     /// Training episodes file (generated scenes, R2R-CE schema).
     #[arg(long)]
     pub episodes: PathBuf,
-    /// Embedded-model checkpoint directory (with --model embedded).
-    #[arg(long, default_value = super::eval::DEFAULT_CHECKPOINT)]
-    pub checkpoint: PathBuf,
+    /// The checkpoint, modes and decoding with --model embedded, unless --checkpoint or a
+    /// config's `modes` say otherwise: `default` (models/vla-phase10, summary, instruction
+    /// spans) or `vla-base` (the earlier default: all modes, free decoding).
+    #[arg(long, value_enum, default_value = "default")]
+    pub pairing: Pairing,
+    /// Embedded-model checkpoint directory (with --model embedded; default: the pairing's).
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
     /// calibration.json from `adanav calibrate` (sets the prior's tau0).
     #[arg(long)]
     pub calibration: PathBuf,
@@ -61,14 +69,23 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<()> {
     // One process per output directory (its records and checkpoints would mix).
     let _lock = crate::lock::DirLock::acquire(&args.out)?;
-    let mut cfg: TrainConfig = match &args.config {
+    let (mut cfg, names_modes): (TrainConfig, bool) = match &args.config {
         Some(p) => {
             let text =
                 std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))?
+            let table: toml::Table =
+                toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
+            let names_modes = table.contains_key("modes");
+            (
+                toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))?,
+                names_modes,
+            )
         }
-        None => TrainConfig::default(),
+        None => (TrainConfig::default(), false),
     };
+    if !names_modes && matches!(args.model, ModelArg::Embedded) {
+        cfg.modes = args.pairing.modes();
+    }
     if let Some(n) = args.iterations {
         cfg.iterations = n;
     }
@@ -84,7 +101,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.calibration.display()
         )
     })?;
-    cfg.prior.tau0 = cal.tau0;
+    cfg.prior = cal.apply(cfg.prior);
     cfg.validate().context("checking the training config")?;
     if !args.resume && args.out.join(CHECKPOINT_FILE).exists() {
         bail!(
@@ -99,12 +116,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
     match args.model {
         ModelArg::Embedded => {
-            let mut model = crate::default_model::load(&args.checkpoint)?;
+            let checkpoint = args
+                .checkpoint
+                .clone()
+                .unwrap_or_else(|| PathBuf::from(args.pairing.checkpoint()));
+            let mut model = crate::default_model::load(&checkpoint)?;
+            model.set_generation(GenerationConfig {
+                instruction_spans: args.pairing.instruction_spans(),
+                ..GenerationConfig::default()
+            });
             let source = SimEnvSource::from_file(&args.episodes, model.sim_config())
                 .with_context(|| format!("loading {}", args.episodes.display()))?;
             train_loop(&mut model, &source, &cfg, &args)
         }
         ModelArg::Openai => {
+            if args.checkpoint.is_some() {
+                bail!("--checkpoint needs --model embedded (the OpenAI backend's model is the server's)");
+            }
             let ocfg = args.openai.resolve()?;
             let source = SimEnvSource::from_file(&args.episodes, sim_config(&ocfg))
                 .with_context(|| format!("loading {}", args.episodes.display()))?;
