@@ -14,6 +14,9 @@
 //! - [`paired_bootstrap`]: the percentile interval of mean(B - A) over episodes resampled
 //!   with replacement (the pairing is kept: each draw takes both agents' values of one
 //!   episode), from a seeded ChaCha8 stream so the interval is reproducible.
+//! - [`bootstrap_mean`]: the same percentile bootstrap for the mean of one agent's
+//!   per-episode values (SPL, which has no closed-form interval like SR's Wilson one);
+//!   `paired_bootstrap(a, b, r, s)` is exactly `bootstrap_mean(b - a, r, s)`.
 //!
 //! [`compare`] applies all of them to two agents' per-episode values.
 
@@ -24,18 +27,43 @@ use serde::{Deserialize, Serialize};
 /// The normal quantile of a two-sided 95 % interval.
 pub const Z95: f64 = 1.959_963_984_540_054;
 
-/// A closed interval `[lo, hi]` around an estimate.
+/// A closed interval `[lo, hi]` around an estimate. Non-finite ends (no data) are written
+/// to JSON as `"nan"` / `"inf"` strings ([`crate::record::non_finite`]), so they read back.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Interval {
     /// The point estimate.
+    #[serde(with = "crate::record::non_finite")]
     pub estimate: f64,
     /// Lower end.
+    #[serde(with = "crate::record::non_finite")]
     pub lo: f64,
     /// Upper end.
+    #[serde(with = "crate::record::non_finite")]
     pub hi: f64,
 }
 
 impl Interval {
+    /// The interval of no data: NaN estimate and ends.
+    pub const NAN: Interval = Interval {
+        estimate: f64::NAN,
+        lo: f64::NAN,
+        hi: f64::NAN,
+    };
+
+    /// Every value multiplied by `k` (e.g. 100 for a fraction in percent or points).
+    pub fn scaled(&self, k: f64) -> Interval {
+        Interval {
+            estimate: k * self.estimate,
+            lo: k * self.lo,
+            hi: k * self.hi,
+        }
+    }
+
+    /// Whether `v` lies in `[lo, hi]` (false when the ends are NaN).
+    pub fn contains(&self, v: f64) -> bool {
+        self.lo <= v && v <= self.hi
+    }
+
     /// A rate in percent with its interval: `42.2 [39.2, 45.3]`.
     pub fn percent(&self) -> String {
         format!(
@@ -176,21 +204,31 @@ pub fn sign_test(a: &[f64], b: &[f64]) -> SignTest {
 pub const BOOTSTRAP_RESAMPLES: usize = 10_000;
 
 /// The 95 % percentile interval of `mean(b - a)` over `resamples` paired resamples of the
-/// episodes, drawn from `seed`. The estimate is the observed mean difference.
+/// episodes, drawn from `seed`. The estimate is the observed mean difference. Identical to
+/// [`bootstrap_mean`] of the differences `b[i] - a[i]` with the same arguments.
 pub fn paired_bootstrap(a: &[f64], b: &[f64], resamples: usize, seed: u64) -> Interval {
-    let n = a.len().min(b.len());
-    if n == 0 || resamples == 0 {
-        return Interval {
-            estimate: f64::NAN,
-            lo: f64::NAN,
-            hi: f64::NAN,
-        };
-    }
     let d: Vec<f64> = a.iter().zip(b).map(|(x, y)| y - x).collect();
-    let estimate = d.iter().sum::<f64>() / n as f64;
+    bootstrap_mean(&d, resamples, seed)
+}
+
+/// The 95 % percentile bootstrap interval of the mean of `values`: `resamples` resamples of
+/// `values.len()` draws with replacement from a ChaCha8 stream seeded with `seed` (the same
+/// stream and draws as [`paired_bootstrap`]), each resample's mean sorted, and the ends
+/// read at the 2.5 % and 97.5 % positions (`floor(q * resamples)`). The estimate is the
+/// observed mean. Deterministic for a seed; NaN ends for no values or no resamples, and
+/// NaN everywhere when a value is NaN.
+pub fn bootstrap_mean(values: &[f64], resamples: usize, seed: u64) -> Interval {
+    let n = values.len();
+    if n == 0 || resamples == 0 {
+        return Interval::NAN;
+    }
+    let estimate = values.iter().sum::<f64>() / n as f64;
+    if estimate.is_nan() {
+        return Interval::NAN;
+    }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut means: Vec<f64> = (0..resamples)
-        .map(|_| (0..n).map(|_| d[rng.random_range(0..n)]).sum::<f64>() / n as f64)
+        .map(|_| (0..n).map(|_| values[rng.random_range(0..n)]).sum::<f64>() / n as f64)
         .collect();
     means.sort_by(f64::total_cmp);
     let at = |q: f64| means[((q * resamples as f64).floor() as usize).min(resamples - 1)];
@@ -239,6 +277,11 @@ impl Outcomes {
     /// The 95 % Wilson interval of the oracle success rate.
     pub fn os(&self) -> Interval {
         rate(&self.oracle_success)
+    }
+
+    /// The 95 % percentile bootstrap interval of the mean SPL ([`bootstrap_mean`]).
+    pub fn spl_interval(&self, resamples: usize, seed: u64) -> Interval {
+        bootstrap_mean(&self.spl, resamples, seed)
     }
 }
 
@@ -392,5 +435,93 @@ mod tests {
             (got - want).abs() < 0.2 * want,
             "width {got} against {want}"
         );
+    }
+
+    #[test]
+    fn bootstrap_of_a_constant_is_a_point() {
+        // Every resample of a constant vector has the constant as its mean.
+        for c in [0.0, 0.3, 0.8125, 1.0] {
+            let v = vec![c; 37];
+            let i = bootstrap_mean(&v, 500, 11);
+            for x in [i.estimate, i.lo, i.hi] {
+                assert!((x - c).abs() < 1e-12, "{c}: {i:?}");
+            }
+        }
+        assert!(bootstrap_mean(&[], 100, 0).lo.is_nan());
+        assert!(bootstrap_mean(&[1.0], 0, 0).hi.is_nan());
+        assert!(bootstrap_mean(&[1.0, f64::NAN], 100, 0).estimate.is_nan());
+    }
+
+    #[test]
+    fn bootstrap_of_a_rate_is_close_to_the_wilson_and_normal_intervals() {
+        // 120 successes of 400. The bootstrap mean of a 0/1 vector is Binomial(400, 0.3) /
+        // 400, whose 2.5 % / 97.5 % quantiles are near the normal interval
+        // 0.3 +- 1.96 sqrt(0.3 * 0.7 / 400) = [0.2551, 0.3449]; Wilson (shrunk towards 1/2)
+        // is [0.2572, 0.3466]. Tolerance 0.006 on each end: the Wilson-normal gap (<= 0.0022
+        // here) + one lattice step of the resample mean (1/400 = 0.0025) + the Monte Carlo
+        // error of a 2.5 % quantile from 10,000 resamples (sd about
+        // sqrt(0.025 * 0.975 / 10^4) / density = 0.0016 / 2.55 = 0.0006).
+        let v: Vec<f64> = (0..400).map(|i| (i % 10 < 3) as u8 as f64).collect();
+        let b = bootstrap_mean(&v, BOOTSTRAP_RESAMPLES, 5);
+        assert!((b.estimate - 0.3).abs() < 1e-12);
+        let half = Z95 * (0.3f64 * 0.7 / 400.0).sqrt();
+        let w = wilson(120, 400, Z95);
+        for (lo, hi) in [(0.3 - half, 0.3 + half), (w.lo, w.hi)] {
+            assert!(
+                (b.lo - lo).abs() < 0.006 && (b.hi - hi).abs() < 0.006,
+                "bootstrap {b:?} against [{lo}, {hi}]"
+            );
+        }
+        // The ends are resample means: multiples of 1/400.
+        assert!((b.lo * 400.0 - (b.lo * 400.0).round()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn bootstrap_is_deterministic_for_a_seed_and_matches_the_paired_one() {
+        let v: Vec<f64> = (0..300).map(|i| ((i * 53) % 97) as f64 / 97.0).collect();
+        let a = bootstrap_mean(&v, 2000, 42);
+        assert_eq!(a, bootstrap_mean(&v, 2000, 42));
+        assert_ne!(a, bootstrap_mean(&v, 2000, 43));
+        assert!(a.lo < a.estimate && a.estimate < a.hi);
+        // The paired bootstrap is the bootstrap of the differences, draw for draw.
+        let w: Vec<f64> = v.iter().map(|x| (x * 7.0) % 1.0).collect();
+        let d: Vec<f64> = v.iter().zip(&w).map(|(x, y)| y - x).collect();
+        assert_eq!(
+            paired_bootstrap(&v, &w, 2000, 8),
+            bootstrap_mean(&d, 2000, 8)
+        );
+        let o = Outcomes {
+            success: vec![true; 300],
+            oracle_success: vec![true; 300],
+            spl: v.clone(),
+        };
+        assert_eq!(o.spl_interval(2000, 42), a);
+    }
+
+    #[test]
+    fn intervals_with_no_data_round_trip_through_json() {
+        let text = serde_json::to_string(&Interval::NAN).unwrap();
+        assert_eq!(text, r#"{"estimate":"nan","lo":"nan","hi":"nan"}"#);
+        let back: Interval = serde_json::from_str(&text).unwrap();
+        assert!(back.estimate.is_nan() && back.lo.is_nan() && back.hi.is_nan());
+        let i = Interval {
+            estimate: 0.5,
+            lo: 0.25,
+            hi: 0.75,
+        };
+        assert_eq!(
+            serde_json::to_string(&i).unwrap(),
+            r#"{"estimate":0.5,"lo":0.25,"hi":0.75}"#
+        );
+        assert_eq!(
+            i.scaled(100.0),
+            Interval {
+                estimate: 50.0,
+                lo: 25.0,
+                hi: 75.0
+            }
+        );
+        assert!(i.contains(0.25) && i.contains(0.75) && !i.contains(0.8));
+        assert!(!Interval::NAN.contains(0.0));
     }
 }
