@@ -1,11 +1,13 @@
 //! Analyses of evaluation records behind the paper's figures and tables:
 //!
 //! - [`entropy_by_step`]: Fig. 3, mean action entropy per decision step over successful vs
-//!   failed episodes (failures stay uncertain; successes settle).
+//!   failed episodes (failures stay uncertain; successes settle), with the standard error of
+//!   each step's mean for a 95 % band.
 //! - [`reasoning_steps_histogram`]: Fig. 4a, how many reasoning calls a trajectory makes.
 //! - [`mode_by_step`]: Fig. 4b, when each reasoning mode is invoked along the episode.
 //! - [`hard_trigger_share`]: Table 4, the share of reasoning triggers that fall in "hard"
-//!   episodes, those the base model (no reasoning) fails.
+//!   episodes, those the base model (no reasoning) fails, from decision step 1 on (the
+//!   paper leaves out step 0), with Wilson intervals.
 //! - [`random_matched_rate`]: the reasoning rate that configures the "random (matched
 //!   rate)" trigger baseline of the ablations.
 //!
@@ -14,6 +16,8 @@
 
 use std::collections::{BTreeMap, HashMap};
 
+use adanav_eval::record::non_finite;
+use adanav_eval::stats::{wilson, Interval, Z95};
 use adanav_eval::{EpisodeRecord, ReasoningMode};
 use serde::{Deserialize, Serialize};
 
@@ -28,6 +32,26 @@ pub struct StepStat {
     pub mean: f64,
     /// Number of episodes that entered the mean.
     pub count: usize,
+    /// Standard error of the mean: the sample standard deviation (n - 1) of the episodes'
+    /// values at this step over `sqrt(count)`; NaN for fewer than 2 episodes.
+    #[serde(default = "nan", with = "non_finite")]
+    pub std_err: f64,
+}
+
+fn nan() -> f64 {
+    f64::NAN
+}
+
+impl StepStat {
+    /// The normal 95 % interval of the mean, `mean +- 1.96 std_err` (NaN ends for fewer
+    /// than 2 episodes).
+    pub fn ci95(&self) -> Interval {
+        Interval {
+            estimate: self.mean,
+            lo: self.mean - Z95 * self.std_err,
+            hi: self.mean + Z95 * self.std_err,
+        }
+    }
 }
 
 /// Fig. 3: action entropy by decision step for successful and failed episodes.
@@ -59,38 +83,45 @@ fn success(r: &EpisodeRecord, what: &'static str) -> Result<bool> {
         })
 }
 
-/// Accumulates per-step sums for one group of episodes.
+/// Accumulates per-step values for one group of episodes.
 #[derive(Default)]
 struct StepAcc {
-    sums: Vec<f64>,
-    counts: Vec<usize>,
+    values: Vec<Vec<f64>>,
     total: f64,
     n: usize,
 }
 
 impl StepAcc {
     fn add(&mut self, step: usize, v: f64) {
-        if self.sums.len() <= step {
-            self.sums.resize(step + 1, 0.0);
-            self.counts.resize(step + 1, 0);
+        if self.values.len() <= step {
+            self.values.resize_with(step + 1, Vec::new);
         }
-        self.sums[step] += v;
-        self.counts[step] += 1;
+        self.values[step].push(v);
         self.total += v;
         self.n += 1;
     }
 
     fn finish(self) -> (Vec<StepStat>, Option<f64>) {
         let stats = self
-            .sums
+            .values
             .iter()
-            .zip(&self.counts)
             .enumerate()
-            .filter(|(_, (_, &c))| c > 0)
-            .map(|(step, (&s, &count))| StepStat {
-                step,
-                mean: s / count as f64,
-                count,
+            .filter(|(_, v)| !v.is_empty())
+            .map(|(step, v)| {
+                let count = v.len();
+                let mean = v.iter().sum::<f64>() / count as f64;
+                let std_err = if count < 2 {
+                    f64::NAN
+                } else {
+                    let ss: f64 = v.iter().map(|x| (x - mean).powi(2)).sum();
+                    (ss / (count - 1) as f64).sqrt() / (count as f64).sqrt()
+                };
+                StepStat {
+                    step,
+                    mean,
+                    count,
+                    std_err,
+                }
             })
             .collect();
         let mean = (self.n > 0).then(|| self.total / self.n as f64);
@@ -114,8 +145,10 @@ pub fn decision_steps(r: &EpisodeRecord) -> Vec<&adanav_eval::StepRecord> {
 }
 
 /// Fig. 3: mean action entropy ([`StepRecord::entropy`](adanav_eval::StepRecord)) at each
-/// decision step, separately over successful and failed episodes. Non-finite entropies are
-/// skipped like missing ones. Every record must be scored.
+/// decision step, separately over successful and failed episodes, with the standard error
+/// of each mean over the episodes' values at that step ([`StepStat::ci95`]: mean +- 1.96
+/// standard errors). Non-finite entropies are skipped like missing ones. Every record must
+/// be scored.
 pub fn entropy_by_step(records: &[EpisodeRecord]) -> Result<EntropyCurves> {
     let (mut ok, mut bad) = (StepAcc::default(), StepAcc::default());
     let (mut n_success, mut n_failure, mut skipped) = (0, 0, 0);
@@ -229,6 +262,11 @@ pub fn mode_by_step(records: &[EpisodeRecord], bin: usize) -> Result<Vec<ModeBin
     Ok(bins)
 }
 
+/// The first decision step [`hard_trigger_share`] counts: the paper's Table 4 analysis
+/// leaves out step 0, where a trigger fires from the start-of-episode context alone (no
+/// step of the episode has been seen yet), whatever the episode's difficulty.
+pub const HARD_SHARE_FIRST_STEP: usize = 1;
+
 /// The hard-episode share of reasoning triggers in one bin of decision steps.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct HardBin {
@@ -238,16 +276,27 @@ pub struct HardBin {
     pub step_end: usize,
     /// Share of this bin's triggers that are in hard episodes (`None` without triggers).
     pub share: Option<f64>,
-    /// Triggers in this bin.
+    /// Triggers in this bin (steps before the first counted step are left out).
     pub triggers: usize,
+    /// Of those, triggers in hard episodes.
+    #[serde(default)]
+    pub in_hard: usize,
+}
+
+impl HardBin {
+    /// The 95 % Wilson interval of [`share`](HardBin::share) (`None` without triggers).
+    pub fn ci95(&self) -> Option<Interval> {
+        (self.triggers > 0).then(|| wilson(self.in_hard as u64, self.triggers as u64, Z95))
+    }
 }
 
 /// Table 4: how many of a variant's reasoning triggers fall in hard episodes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HardShare {
-    /// Share of all triggers that are in hard episodes (`None` without triggers).
+    /// Share of the counted triggers that are in hard episodes (`None` without triggers).
     pub overall: Option<f64>,
-    /// Reasoning triggers (steps with a mode) of the variant.
+    /// Reasoning triggers (steps with a mode) of the variant from decision step
+    /// [`first_step`](HardShare::first_step) on.
     pub triggers: usize,
     /// Triggers in hard episodes.
     pub in_hard: usize,
@@ -255,21 +304,51 @@ pub struct HardShare {
     pub episodes: usize,
     /// Of those, hard ones (failed by the base variant).
     pub hard_episodes: usize,
-    /// Share of the variant's decision steps that are in hard episodes: the share a trigger
-    /// placed uniformly at random over steps would reach (`None` without steps).
+    /// Share of the variant's decision steps (from `first_step` on) that are in hard
+    /// episodes: the share a trigger placed uniformly at random over those steps would
+    /// reach (`None` without steps).
     pub chance: Option<f64>,
-    /// The share by bin of decision steps, from step 0 to the longest episode.
+    /// The share by bin of decision steps, from step 0 to the longest episode (bins are
+    /// aligned with [`mode_by_step`]'s; the first bin holds no step before `first_step`).
     pub by_step: Vec<HardBin>,
+    /// The first decision step counted ([`HARD_SHARE_FIRST_STEP`] for
+    /// [`hard_trigger_share`]).
+    #[serde(default)]
+    pub first_step: usize,
+    /// Triggers before `first_step`, left out of every share.
+    #[serde(default)]
+    pub excluded_triggers: usize,
+}
+
+impl HardShare {
+    /// The 95 % Wilson interval of [`overall`](HardShare::overall) (`None` without
+    /// triggers).
+    pub fn overall_ci95(&self) -> Option<Interval> {
+        (self.triggers > 0).then(|| wilson(self.in_hard as u64, self.triggers as u64, Z95))
+    }
 }
 
 /// Table 4: "hard" episodes are those the `base` variant (no reasoning) failed; this gives
 /// the share of `variant`'s reasoning triggers that fall in them, overall and per bin of
-/// `bin` decision steps. Episodes join by id: each variant episode must be in `base`, and
-/// the base records must be scored.
+/// `bin` decision steps, counting triggers and steps from decision step
+/// [`HARD_SHARE_FIRST_STEP`] = 1 on, as the paper does (it excludes step 0, where every
+/// trigger fires from the start-of-episode context). Episodes join by id: each variant
+/// episode must be in `base`, and the base records must be scored.
 pub fn hard_trigger_share(
     variant: &[EpisodeRecord],
     base: &[EpisodeRecord],
     bin: usize,
+) -> Result<HardShare> {
+    hard_trigger_share_from(variant, base, bin, HARD_SHARE_FIRST_STEP)
+}
+
+/// [`hard_trigger_share`] counting triggers and decision steps from `first_step` on (0
+/// counts every step).
+pub fn hard_trigger_share_from(
+    variant: &[EpisodeRecord],
+    base: &[EpisodeRecord],
+    bin: usize,
+    first_step: usize,
 ) -> Result<HardShare> {
     check_bin(bin)?;
     let mut base_success: HashMap<&str, bool> = HashMap::with_capacity(base.len());
@@ -283,7 +362,7 @@ pub fn hard_trigger_share(
         .unwrap_or(0);
     // Per bin: (triggers, in hard).
     let mut bins = vec![(0usize, 0usize); longest.div_ceil(bin)];
-    let (mut triggers, mut in_hard, mut hard_episodes) = (0, 0, 0);
+    let (mut triggers, mut in_hard, mut hard_episodes, mut excluded) = (0, 0, 0, 0);
     let (mut steps, mut hard_steps) = (0usize, 0usize);
     for r in variant {
         let ok =
@@ -295,16 +374,23 @@ pub fn hard_trigger_share(
                 })?;
         let hard = !ok;
         hard_episodes += hard as usize;
-        steps += decision_steps(r).len();
-        hard_steps += if hard { decision_steps(r).len() } else { 0 };
-        for (i, s) in decision_steps(r).into_iter().enumerate() {
-            if s.mode.is_some() {
-                triggers += 1;
-                bins[i / bin].0 += 1;
-                if hard {
-                    in_hard += 1;
-                    bins[i / bin].1 += 1;
-                }
+        let decided = decision_steps(r);
+        let counted = decided.len().saturating_sub(first_step);
+        steps += counted;
+        hard_steps += if hard { counted } else { 0 };
+        for (i, s) in decided.into_iter().enumerate() {
+            if s.mode.is_none() {
+                continue;
+            }
+            if i < first_step {
+                excluded += 1;
+                continue;
+            }
+            triggers += 1;
+            bins[i / bin].0 += 1;
+            if hard {
+                in_hard += 1;
+                bins[i / bin].1 += 1;
             }
         }
     }
@@ -324,8 +410,11 @@ pub fn hard_trigger_share(
                 step_end: (b + 1) * bin,
                 share: share(h, t),
                 triggers: t,
+                in_hard: h,
             })
             .collect(),
+        first_step,
+        excluded_triggers: excluded,
     })
 }
 
@@ -424,6 +513,34 @@ mod tests {
         assert_eq!(c.mean_success, Some(4.5 / 5.0));
         assert_eq!(c.mean_failure, Some(9.0 / 4.0));
         assert_eq!(entropy_by_step(&[]).unwrap().mean_success, None);
+        // Two values x, y: sample sd |x - y| / sqrt(2), standard error |x - y| / 2.
+        assert!((c.success[0].std_err - 0.5).abs() < 1e-12);
+        assert!((c.success[2].std_err - 0.25).abs() < 1e-12);
+        // One value: no standard error, no interval.
+        assert!(c.success[1].std_err.is_nan() && c.success[1].ci95().lo.is_nan());
+        assert!(c.failure.iter().all(|s| s.std_err.is_nan()));
+    }
+
+    #[test]
+    fn entropy_standard_error_is_the_sample_sd_over_root_n() {
+        // Step-0 entropies 1, 2, 3, 4, 5: mean 3, sample variance 10 / 4 = 2.5, standard
+        // error sqrt(2.5 / 5) = sqrt(0.5); the band is 3 +- 1.96 sqrt(0.5).
+        let r: Vec<EpisodeRecord> = (1..=5)
+            .map(|i| rec(&i.to_string(), true, &[(Some(i as f64), None)]))
+            .collect();
+        let c = entropy_by_step(&r).unwrap();
+        let s = c.success[0];
+        assert_eq!((s.mean, s.count), (3.0, 5));
+        assert!((s.std_err - 0.5f64.sqrt()).abs() < 1e-12);
+        let i = s.ci95();
+        assert!((i.lo - (3.0 - 1.959_963_984_540_054 * 0.5f64.sqrt())).abs() < 1e-12);
+        assert!((i.hi + i.lo - 6.0).abs() < 1e-12);
+        // Round trip, including the NaN standard error of a one-episode step.
+        let c = entropy_by_step(&three()).unwrap();
+        let back: EntropyCurves =
+            serde_json::from_str(&serde_json::to_string(&c).unwrap()).unwrap();
+        assert_eq!(back.success[0], c.success[0]);
+        assert!(back.success[1].std_err.is_nan());
     }
 
     #[test]
@@ -462,40 +579,74 @@ mod tests {
         assert!(mode_by_step(&three(), 0).is_err());
     }
 
-    #[test]
-    fn hard_share_counts_triggers_in_base_failures() {
-        // Base fails "a" and "c": those are hard.
-        let base = vec![
+    /// Base fails "a" and "c": those are hard.
+    fn base() -> Vec<EpisodeRecord> {
+        vec![
             rec("a", false, &[(None, None)]),
             rec("b", true, &[(None, None)]),
             rec("c", false, &[(None, None)]),
-        ];
-        let h = hard_trigger_share(&three(), &base, 2).unwrap();
-        // Triggers: a@0, b@1, c@0, c@1, c@3 -> 4 of 5 in hard episodes.
-        assert_eq!((h.triggers, h.in_hard, h.overall), (5, 4, Some(0.8)));
+        ]
+    }
+
+    #[test]
+    fn hard_share_counts_triggers_in_base_failures_from_step_1() {
+        let h = hard_trigger_share(&three(), &base(), 2).unwrap();
+        // Triggers: a@0, b@1, c@0, c@1, c@3. Step 0 is left out (a@0, c@0); of b@1, c@1,
+        // c@3, two are in hard episodes.
+        assert_eq!(h.first_step, HARD_SHARE_FIRST_STEP);
+        assert_eq!(h.excluded_triggers, 2);
+        assert_eq!((h.triggers, h.in_hard, h.overall), (3, 2, Some(2.0 / 3.0)));
         assert_eq!((h.episodes, h.hard_episodes), (3, 2));
-        assert_eq!(h.chance, Some(7.0 / 10.0));
+        // Steps from 1 on: a 2, b 2, c 3; in hard episodes a 2 + c 3.
+        assert_eq!(h.chance, Some(5.0 / 7.0));
         assert_eq!(
             h.by_step,
             vec![
                 HardBin {
                     step_start: 0,
                     step_end: 2,
-                    share: Some(0.75),
-                    triggers: 4
+                    share: Some(0.5),
+                    triggers: 2,
+                    in_hard: 1,
                 },
                 HardBin {
                     step_start: 2,
                     step_end: 4,
                     share: Some(1.0),
-                    triggers: 1
+                    triggers: 1,
+                    in_hard: 1,
                 },
             ]
         );
-        match hard_trigger_share(&three(), &base[..2], 2) {
+        // Wilson intervals of the shares: 2 of 3 overall, 1 of 2 and 1 of 1 by bin.
+        assert_eq!(h.overall_ci95(), Some(wilson(2, 3, Z95)));
+        assert_eq!(h.by_step[0].ci95(), Some(wilson(1, 2, Z95)));
+        let one = h.by_step[1].ci95().unwrap();
+        assert!(one.hi == 1.0 && one.lo > 0.0 && one.lo < 0.3, "{one:?}");
+        match hard_trigger_share(&three(), &base()[..2], 2) {
             Err(ReportError::MissingInBase { episode_id, .. }) => assert_eq!(episode_id, "c"),
             other => panic!("{other:?}"),
         }
+    }
+
+    #[test]
+    fn hard_share_from_step_0_counts_every_trigger() {
+        let h = hard_trigger_share_from(&three(), &base(), 2, 0).unwrap();
+        // a@0, b@1, c@0, c@1, c@3 -> 4 of 5 in hard episodes; 7 of 10 steps.
+        assert_eq!((h.triggers, h.in_hard, h.overall), (5, 4, Some(0.8)));
+        assert_eq!((h.excluded_triggers, h.chance), (0, Some(7.0 / 10.0)));
+        let bins: Vec<(usize, usize)> = h.by_step.iter().map(|b| (b.triggers, b.in_hard)).collect();
+        assert_eq!(bins, vec![(4, 3), (1, 1)]);
+        // Only step-0 triggers: none counted from step 1, no share, no interval.
+        let only0 = vec![rec(
+            "a",
+            true,
+            &[(Some(1.0), Some(Description)), (Some(1.0), None)],
+        )];
+        let h = hard_trigger_share(&only0, &base(), 2).unwrap();
+        assert_eq!((h.triggers, h.excluded_triggers, h.overall), (0, 1, None));
+        assert_eq!((h.overall_ci95(), h.by_step[0].ci95()), (None, None));
+        assert_eq!(h.chance, Some(1.0));
     }
 
     #[test]

@@ -1,8 +1,8 @@
 //! # adanav-report: the AdaNav study report
 //!
 //! Turns evaluation records ([`adanav_eval::EpisodeRecord`]) into what the paper shows:
-//! results tables in the layout of Table 5 ([`results`]), the analyses behind Fig. 3,
-//! Fig. 4 and Table 4 ([`analytics`]), their PNG plots ([`plots`]) and an animated GIF of
+//! results tables in the layout of Table 5 with 95 % intervals for SR, OS and SPL
+//! ([`results`]), the analyses behind Fig. 3, Fig. 4 and Table 4 ([`analytics`]), their PNG plots ([`plots`]) and an animated GIF of
 //! an episode with the egocentric view, the top-down map and the reasoning text ([`gif`]).
 //! All text is drawn in the shipped DejaVu Sans font ([`font`]); every file is written
 //! atomically.
@@ -18,8 +18,9 @@ pub mod results;
 pub mod study;
 
 pub use analytics::{
-    decision_steps, entropy_by_step, hard_trigger_share, mode_by_step, random_matched_rate,
-    reasoning_steps_histogram, EntropyCurves, HardBin, HardShare, ModeBin, StepStat,
+    decision_steps, entropy_by_step, hard_trigger_share, hard_trigger_share_from, mode_by_step,
+    random_matched_rate, reasoning_steps_histogram, EntropyCurves, HardBin, HardShare, ModeBin,
+    StepStat, HARD_SHARE_FIRST_STEP,
 };
 pub use error::{ReportError, Result};
 pub use gif::{episode_gif, GifEpisode, GifOptions};
@@ -28,7 +29,7 @@ pub use plots::{
     plot_entropy_by_step, plot_hard_share, plot_mode_by_step, plot_reasoning_histogram,
 };
 pub use results::{
-    read_results_json, write_results_json, Comparison, Metric, PairedRow, PlotRef, StudyReport,
-    Table, VariantResult, RESULTS_JSON,
+    read_results_json, write_results_json, Comparison, DeltaOf, Metric, PairedRow, PlotRef,
+    StudyReport, Table, ValueInterval, VariantResult, RESULTS_JSON, SPL_BOOTSTRAP_SEED,
 };
 pub use study::{write_study_plots, PLOTS_DIR};

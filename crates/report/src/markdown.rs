@@ -1,6 +1,7 @@
 //! `results.md`: the study report as Markdown, each table in the layout of the paper's
 //! Table 5 (`Variant | NE | OS | SR | SPL | nDTW`, percentages with 1 decimal, NE in metres
-//! with 2) plus the reasoning cost columns, the variants' descriptions, the claims checked
+//! with 2; OS, SR and SPL as `value [lo, hi]` with their 95 % intervals: Wilson for the
+//! rates, the row's bootstrap interval for SPL) plus the reasoning cost columns, the variants' descriptions, the claims checked
 //! against the paper and the plots embedded as images. Values that are not finite are
 //! written as `n/a` (NaN) or `inf`, never as `NaN%`.
 
@@ -60,6 +61,16 @@ fn rate_ci(rate: f64, episodes: usize) -> String {
     format!("{} [{:.1}, {:.1}]", pct(rate), 100.0 * i.lo, 100.0 * i.hi)
 }
 
+/// A fraction in percent with an optional interval: `42.0 [39.1, 44.9]`.
+fn pct_ci(v: f64, ci: Option<&adanav_eval::stats::Interval>) -> String {
+    match ci {
+        Some(i) if v.is_finite() && i.lo.is_finite() && i.hi.is_finite() => {
+            format!("{} [{:.1}, {:.1}]", pct(v), 100.0 * i.lo, 100.0 * i.hi)
+        }
+        _ => pct(v),
+    }
+}
+
 /// The Markdown text of `report` (what [`write_results_md`] writes).
 pub fn render_md(report: &StudyReport) -> String {
     let mut s = String::new();
@@ -71,8 +82,23 @@ pub fn render_md(report: &StudyReport) -> String {
         report.dataset, report.split, report.seed
     );
     for t in &report.tables {
+        // Tables read from an older results.json, or built without upsert_table, get
+        // their comparisons' paired intervals here.
+        let mut t = t.clone();
+        t.attach_paired_intervals();
+        let t = &t;
         let _ = writeln!(s, "## {}\n", t.title);
         let _ = writeln!(s, "{} {}\n", t.caption.trim(), episode_counts(&t.rows));
+        if t.rows.iter().any(|r| r.spl_interval.is_some()) {
+            let _ = writeln!(
+                s,
+                "OS, SR and SPL in percent as `value [95 % interval]`: Wilson for OS and SR, \
+                 a percentile bootstrap of the mean ({} resamples) for SPL.\n",
+                adanav_eval::stats::BOOTSTRAP_RESAMPLES
+            );
+        } else {
+            s.push_str("OS and SR in percent as `value [95 % Wilson interval]`.\n\n");
+        }
         s.push_str(
             "| Variant | NE↓ | OS↑ | SR↑ | SPL↑ | nDTW↑ | calls/ep | reasoning tok/ep | decisions/ep | wall ms/ep |\n",
         );
@@ -85,7 +111,7 @@ pub fn render_md(report: &StudyReport) -> String {
                 num(r.ne, 2),
                 rate_ci(r.os, r.episodes),
                 rate_ci(r.sr, r.episodes),
-                pct(r.spl),
+                pct_ci(r.spl, r.spl_interval.as_ref()),
                 pct(r.ndtw),
                 num(r.reasoning_calls_per_episode, 2),
                 num(r.reasoning_tokens_per_episode, 1),
@@ -110,8 +136,9 @@ pub fn render_md(report: &StudyReport) -> String {
         }
         if !t.paired.is_empty() {
             s.push_str(
-                "\nPaired on the same episodes (95 % intervals: Wilson above, paired bootstrap \
-                 here; McNemar's exact test on success, the sign test on SPL):\n\n",
+                "\nPaired on the same episodes (95 % intervals: Wilson for SR / OS and a \
+                 bootstrap for SPL above, paired bootstrap here; McNemar's exact test on \
+                 success, the sign test on SPL):\n\n",
             );
             s.push_str(
                 "| Variant | vs | episodes | ΔSR | ΔOS | ΔSPL | gained / lost | z | p | SPL sign p |\n",
@@ -179,23 +206,36 @@ mod tests {
         assert!(md.contains("| Variant | NE↓ | OS↑ | SR↑ | SPL↑ | nDTW↑ | calls/ep"));
         assert!(
             md.contains(
-                "| AdaNav | 1.50 | 100.0 [34.2, 100.0] | 100.0 [34.2, 100.0] | 50.0 | 60.0 | 1.00 | 20.0 | 4.0 | 100 |"
+                "| AdaNav | 1.50 | 100.0 [34.2, 100.0] | 100.0 [34.2, 100.0] | 50.0 [50.0, 50.0] | 60.0 | 1.00 | 20.0 | 4.0 | 100 |"
             ),
             "{md}"
         );
         assert!(
-            md.contains("| base | 3.50 | 100.0 [34.2, 100.0] | 50.0 [9.5, 90.5] | 25.0 | 60.0 | 0.00 | 0.0 | 4.0 | 100 |"),
+            md.contains("| base | 3.50 | 100.0 [34.2, 100.0] | 50.0 [9.5, 90.5] | 25.0 [0.0, 50.0] | 60.0 | 0.00 | 0.0 | 4.0 | 100 |"),
             "{md}"
         );
         assert!(md.contains("2 episodes per variant."));
         assert!(
-            md.contains("- AdaNav SR vs base: +50.0 points (paper: +10.7; target >= +10.0: met)")
+            md.contains(
+                "- AdaNav SR vs base: +50.0 points (paper: +10.7; target >= +10.0: met (point \
+                 estimate, no interval))"
+            ),
+            "{md}"
         );
         assert!(md.contains("![Entropy](entropy_by_step.png)"));
         assert!(
             !md.contains("NaN") && !md.contains("| inf") && !md.contains("n/a"),
             "{md}"
         );
+
+        // Rows without an SPL interval (older results.json) show the plain mean.
+        let mut old = r.clone();
+        for row in &mut old.tables[0].rows {
+            row.spl_interval = None;
+        }
+        let md = render_md(&old);
+        assert!(md.contains("| 50.0 [9.5, 90.5] | 25.0 | 60.0 |"), "{md}");
+        assert!(md.contains("OS and SR in percent as `value [95 % Wilson interval]`."));
 
         let mut bad = r.clone();
         bad.tables[0].rows[0].spl = f64::NAN;
@@ -237,5 +277,17 @@ mod tests {
         let md = render_md(&r);
         assert!(md.contains("| always | base | 4 | +25.0 ["), "{md}");
         assert!(md.contains("| 2 / 1 | 0.58 | 1.0000 |"), "{md}");
+        // A comparison of AdaNav against base gets the matching paired row's interval when
+        // rendered, even when the table was not stored with upsert_table.
+        let ab = PairedRow::of(("AdaNav", &var), ("base", &base), 0).unwrap();
+        let i = ab.stats.sr_diff.scaled(100.0);
+        r.tables[0].paired.push(ab);
+        let md = render_md(&r);
+        let line = format!(
+            "- AdaNav SR vs base: +50.0 [{:+.1}, {:+.1}] points (paired bootstrap 95 % over 4 \
+             episodes, paired estimate +25.0; paper: +10.7; target >= +10.0: ",
+            i.lo, i.hi
+        );
+        assert!(md.contains(&line), "{line}\n{md}");
     }
 }

@@ -1,17 +1,21 @@
 //! PNG plots of the analyses in [`crate::analytics`]:
 //!
 //! - [`plot_entropy_by_step`]: the paper's Fig. 3 (action entropy by decision step, success
-//!   vs failure).
+//!   vs failure), each mean with its normal 95 % band (mean +- 1.96 standard errors of the
+//!   episodes' values at that step).
 //! - [`plot_reasoning_histogram`]: Fig. 4a (reasoning calls per trajectory).
 //! - [`plot_mode_by_step`]: Fig. 4b (reasoning invocations per step bin, stacked by mode).
 //! - [`plot_hard_share`]: Table 4 as a curve (share of triggers in hard episodes by step,
-//!   with the overall share and the chance level as horizontal lines).
+//!   from step 1 on as in the paper, with Wilson 95 % error bars, the overall share with its
+//!   Wilson band and the chance level as horizontal lines).
 //!
 //! Drawn with plotters into an in-memory RGB buffer (text in the shipped font), encoded as
-//! PNG with `image` and written atomically. Empty input gives a plot that says "no data".
+//! PNG with `image` and written atomically; the same input gives the same bytes. Empty
+//! input gives a plot that says "no data".
 
 use std::path::Path;
 
+use adanav_eval::stats::Z95;
 use adanav_eval::ReasoningMode;
 use image::RgbImage;
 use plotters::coord::Shift;
@@ -108,13 +112,25 @@ fn legend_box(c: RGBColor) -> impl Fn((i32, i32)) -> Rectangle<(i32, i32)> {
 }
 
 /// Fig. 3: mean action entropy by decision step, one line for successful and one for failed
-/// episodes; steps with fewer than [`MIN_STEP_COUNT`] episodes are left out.
+/// episodes, each with a shaded 95 % band: mean +- 1.96 standard errors of the episodes'
+/// entropies at that step ([`StepStat::ci95`](crate::analytics::StepStat::ci95), a normal
+/// interval, clipped at 0 nats). Steps with fewer than [`MIN_STEP_COUNT`] episodes are left
+/// out.
 pub fn plot_entropy_by_step(path: &Path, curves: &EntropyCurves) -> Result<()> {
     let title = "Action entropy by decision step (Fig. 3)";
-    let keep = |s: &[crate::analytics::StepStat]| -> Vec<(f64, f64)> {
+    // (step, mean, band low, band high); a non-finite standard error gives no band.
+    let keep = |s: &[crate::analytics::StepStat]| -> Vec<(f64, f64, f64, f64)> {
         s.iter()
             .filter(|s| s.count >= MIN_STEP_COUNT && s.mean.is_finite())
-            .map(|s| (s.step as f64, s.mean))
+            .map(|s| {
+                let i = s.ci95();
+                let (lo, hi) = if i.lo.is_finite() && i.hi.is_finite() {
+                    (i.lo.max(0.0), i.hi)
+                } else {
+                    (s.mean, s.mean)
+                };
+                (s.step as f64, s.mean, lo, hi)
+            })
             .collect()
     };
     let (ok, bad) = (keep(&curves.success), keep(&curves.failure));
@@ -128,8 +144,8 @@ pub fn plot_entropy_by_step(path: &Path, curves: &EntropyCurves) -> Result<()> {
         }
         let fmt = |m: Option<f64>| m.map_or("n/a".to_string(), |v| format!("{v:.3}"));
         let note = format!(
-            "Steps with >= {MIN_STEP_COUNT} episodes. Success: {} episodes, mean {} nats; \
-             failure: {} episodes, mean {} nats.",
+            "Steps with >= {MIN_STEP_COUNT} episodes; bands: mean +- 1.96 SE. Success: {} \
+             episodes, mean {} nats; failure: {} episodes, mean {} nats.",
             curves.n_success,
             fmt(curves.mean_success),
             curves.n_failure,
@@ -138,7 +154,7 @@ pub fn plot_entropy_by_step(path: &Path, curves: &EntropyCurves) -> Result<()> {
         let area = with_note(root, &note)?;
         let pts = ok.iter().chain(&bad);
         let x_max = pts.clone().map(|p| p.0).fold(0.0, f64::max) + 1.0;
-        let y_max = pts.map(|p| p.1).fold(0.0, f64::max).max(0.05) * 1.15;
+        let y_max = pts.map(|p| p.3.max(p.1)).fold(0.0, f64::max).max(0.05) * 1.15;
         let mut chart = ChartBuilder::on(&area)
             .caption(title, (FAMILY, 22))
             .margin(12)
@@ -153,13 +169,26 @@ pub fn plot_entropy_by_step(path: &Path, curves: &EntropyCurves) -> Result<()> {
             .axis_desc_style((FAMILY, 16))
             .label_style((FAMILY, 13))
             .draw()?;
+        // Bands first, so both lines stay on top of both bands.
+        for (pts, c) in [(&ok, SUCCESS_RGB), (&bad, FAILURE_RGB)] {
+            if pts.len() < 2 {
+                continue;
+            }
+            let band: Vec<(f64, f64)> = pts
+                .iter()
+                .map(|p| (p.0, p.3))
+                .chain(pts.iter().rev().map(|p| (p.0, p.2)))
+                .collect();
+            chart.draw_series(std::iter::once(Polygon::new(band, c.mix(0.18).filled())))?;
+        }
         for (pts, c, name) in [(ok, SUCCESS_RGB, "success"), (bad, FAILURE_RGB, "failure")] {
             if pts.is_empty() {
                 continue;
             }
+            let line: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.1)).collect();
             chart
-                .draw_series(LineSeries::new(pts, c.stroke_width(2)).point_size(3))?
-                .label(name)
+                .draw_series(LineSeries::new(line, c.stroke_width(2)).point_size(3))?
+                .label(format!("{name} (95 % band)"))
                 .legend(legend_line(c));
         }
         chart
@@ -224,9 +253,13 @@ pub fn plot_mode_by_step(path: &Path, bins: &[ModeBin]) -> Result<()> {
             return no_data(root, title, "no reasoning invocations");
         }
         let steps: usize = bins.iter().map(|b| b.decision_steps).sum();
+        let rate = adanav_eval::stats::wilson(total as u64, steps.max(total) as u64, Z95);
         let note = format!(
-            "{total} invocations over {steps} decision steps ({:.1}% of steps).",
-            100.0 * total as f64 / steps.max(1) as f64
+            "{total} invocations over {steps} decision steps ({:.1}% of steps, Wilson 95 % \
+             [{:.1}, {:.1}]).",
+            100.0 * rate.estimate,
+            100.0 * rate.lo,
+            100.0 * rate.hi
         );
         let area = with_note(root, &note)?;
         let x_max = bins.iter().map(|b| b.step_end).max().unwrap_or(1) as f64;
@@ -284,17 +317,35 @@ pub fn plot_mode_by_step(path: &Path, bins: &[ModeBin]) -> Result<()> {
     })
 }
 
-/// Table 4 by step: the share of reasoning triggers that fall in hard episodes per step bin,
-/// with the overall share and the chance level (share of steps in hard episodes).
+/// A vertical error bar from `lo` to `hi` at `x` with caps `half_cap` wide (data units).
+fn error_bar(x: f64, lo: f64, hi: f64, half_cap: f64, c: RGBColor) -> Vec<PathElement<(f64, f64)>> {
+    let style = c.stroke_width(2);
+    vec![
+        PathElement::new(vec![(x, lo), (x, hi)], style),
+        PathElement::new(vec![(x - half_cap, lo), (x + half_cap, lo)], style),
+        PathElement::new(vec![(x - half_cap, hi), (x + half_cap, hi)], style),
+    ]
+}
+
+/// Table 4 by step: the share of reasoning triggers that fall in hard episodes per step bin
+/// (counted from [`HardShare::first_step`], step 1 for the paper's analysis), each with its
+/// Wilson 95 % error bar ([`HardBin::ci95`](crate::analytics::HardBin::ci95)); the overall
+/// share as a line with its Wilson band, and the chance level (share of the counted decision
+/// steps that lie in hard episodes) as a dashed line.
 pub fn plot_hard_share(path: &Path, share: &HardShare) -> Result<()> {
     let title = "Share of reasoning triggers in hard episodes (Table 4)";
     render_png(path, |root| {
         let Some(overall) = share.overall else {
             return no_data(root, title, "no reasoning triggers");
         };
+        let ci = share.overall_ci95();
+        let ci_text = ci.map_or(String::new(), |i| {
+            format!(" [{:.1}, {:.1}]", 100.0 * i.lo, 100.0 * i.hi)
+        });
         let note = format!(
-            "{} of {} triggers in hard episodes ({} of {} episodes failed by the base model).",
-            share.in_hard, share.triggers, share.hard_episodes, share.episodes
+            "{} of {} triggers from step {} on in hard episodes ({} of {} episodes failed by \
+             the base model); bars: Wilson 95 %.",
+            share.in_hard, share.triggers, share.first_step, share.hard_episodes, share.episodes
         );
         let area = with_note(root, &note)?;
         let x_max = share.by_step.iter().map(|b| b.step_end).max().unwrap_or(1) as f64;
@@ -313,24 +364,18 @@ pub fn plot_hard_share(path: &Path, share: &HardShare) -> Result<()> {
             .label_style((FAMILY, 13))
             .y_label_formatter(&|v| format!("{:.0}%", v * 100.0))
             .draw()?;
-        let pts: Vec<(f64, f64)> = share
-            .by_step
-            .iter()
-            .filter_map(|b| {
-                b.share
-                    .map(|s| ((b.step_start + b.step_end) as f64 / 2.0, s))
-            })
-            .collect();
-        chart
-            .draw_series(LineSeries::new(pts, FAILURE_RGB.stroke_width(2)).point_size(3))?
-            .label("by step bin")
-            .legend(legend_line(FAILURE_RGB));
+        if let Some(i) = ci {
+            chart.draw_series(std::iter::once(Rectangle::new(
+                [(0.0, i.lo), (x_max, i.hi)],
+                SUCCESS_RGB.mix(0.15).filled(),
+            )))?;
+        }
         chart
             .draw_series(LineSeries::new(
                 [(0.0, overall), (x_max, overall)],
                 SUCCESS_RGB.stroke_width(2),
             ))?
-            .label(format!("overall {:.1}%", overall * 100.0))
+            .label(format!("overall {:.1}%{ci_text}", overall * 100.0))
             .legend(legend_line(SUCCESS_RGB));
         if let Some(chance) = share.chance {
             chart
@@ -346,6 +391,26 @@ pub fn plot_hard_share(path: &Path, share: &HardShare) -> Result<()> {
                 ))
                 .legend(legend_line(NOTE_RGB));
         }
+        let mid = |b: &crate::analytics::HardBin| (b.step_start + b.step_end) as f64 / 2.0;
+        let bars: Vec<PathElement<(f64, f64)>> = share
+            .by_step
+            .iter()
+            .filter_map(|b| b.ci95().map(|i| (b, i)))
+            .flat_map(|(b, i)| {
+                let cap = 0.15 * (b.step_end - b.step_start) as f64;
+                error_bar(mid(b), i.lo, i.hi, cap, FAILURE_RGB)
+            })
+            .collect();
+        chart.draw_series(bars)?;
+        let pts: Vec<(f64, f64)> = share
+            .by_step
+            .iter()
+            .filter_map(|b| b.share.map(|s| (mid(b), s)))
+            .collect();
+        chart
+            .draw_series(LineSeries::new(pts, FAILURE_RGB.stroke_width(2)).point_size(3))?
+            .label("by step bin (Wilson 95 %)")
+            .legend(legend_line(FAILURE_RGB));
         chart
             .configure_series_labels()
             .position(SeriesLabelPosition::LowerRight)
@@ -380,7 +445,12 @@ mod tests {
     #[test]
     fn entropy_plot_draws_both_lines_and_handles_empty() {
         let dir = tempfile::tempdir().unwrap();
-        let stat = |step, mean, count| StepStat { step, mean, count };
+        let stat = |step, mean, count| StepStat {
+            step,
+            mean,
+            count,
+            std_err: 0.1,
+        };
         let curves = EntropyCurves {
             success: (0..10).map(|i| stat(i, 1.0 / (i + 1) as f64, 8)).collect(),
             failure: (0..10)
@@ -400,6 +470,53 @@ mod tests {
         let again = dir.path().join("again.png");
         plot_entropy_by_step(&again, &curves).unwrap();
         assert_eq!(std::fs::read(&again).unwrap(), std::fs::read(&p).unwrap());
+
+        // The bands: without standard errors the same curves draw no tint, with them the
+        // band pixels are tints of the line colours (between the colour and white).
+        let flat = EntropyCurves {
+            success: curves
+                .success
+                .iter()
+                .map(|s| StepStat {
+                    std_err: f64::NAN,
+                    ..*s
+                })
+                .collect(),
+            failure: curves
+                .failure
+                .iter()
+                .map(|s| StepStat {
+                    std_err: f64::NAN,
+                    ..*s
+                })
+                .collect(),
+            ..curves.clone()
+        };
+        let q = dir.path().join("flat.png");
+        plot_entropy_by_step(&q, &flat).unwrap();
+        let (banded, flat) = (decode(&p).to_rgb8(), decode(&q).to_rgb8());
+        let tint = |px: &image::Rgb<u8>, c: RGBColor| {
+            px.0 != [255, 255, 255]
+                && px.0 != [c.0, c.1, c.2]
+                && px.0[0] >= c.0
+                && px.0[1] >= c.1
+                && px.0[2] >= c.2
+        };
+        let changed: Vec<(&image::Rgb<u8>, &image::Rgb<u8>)> = banded
+            .pixels()
+            .zip(flat.pixels())
+            .filter(|(a, b)| a != b)
+            .collect();
+        let blue = changed
+            .iter()
+            .filter(|(a, b)| b.0 == [255, 255, 255] && tint(a, SUCCESS_RGB))
+            .count();
+        assert!(blue > 2000, "{blue} success band pixels");
+        let red = changed
+            .iter()
+            .filter(|(a, b)| b.0 == [255, 255, 255] && tint(a, FAILURE_RGB))
+            .count();
+        assert!(red > 500, "{red} failure band pixels");
 
         let empty = EntropyCurves {
             success: vec![],
@@ -456,26 +573,45 @@ mod tests {
                     step_end: 5,
                     share: Some(0.6),
                     triggers: 5,
+                    in_hard: 3,
                 },
                 HardBin {
                     step_start: 5,
                     step_end: 10,
                     share: None,
                     triggers: 0,
+                    in_hard: 0,
                 },
                 HardBin {
                     step_start: 10,
                     step_end: 15,
                     share: Some(0.8),
                     triggers: 5,
+                    in_hard: 4,
                 },
             ],
+            first_step: 1,
+            excluded_triggers: 2,
         };
         let p = dir.path().join("hard.png");
         plot_hard_share(&p, &share).unwrap();
         let img = decode(&p);
         assert!(coloured(&img, FAILURE_RGB) > 100);
         assert!(coloured(&img, SUCCESS_RGB) > 100);
+        // The Wilson bars of 3 / 5 ([23 %, 88 %]) and 4 / 5 ([38 %, 96 %]) reach far
+        // beyond the points at 60 % and 80 %: the red pixels span about 0.73 of the 1.05
+        // share axis (the chart is about 400 pixels high), the points alone 0.2.
+        let rows: Vec<u32> = img
+            .to_rgb8()
+            .enumerate_pixels()
+            .filter(|(_, _, px)| px.0 == [FAILURE_RGB.0, FAILURE_RGB.1, FAILURE_RGB.2])
+            .map(|(_, y, _)| y)
+            .collect();
+        let span = rows.iter().max().unwrap() - rows.iter().min().unwrap();
+        assert!(span > 220, "error bars span {span} pixels");
+        let again = dir.path().join("hard_again.png");
+        plot_hard_share(&again, &share).unwrap();
+        assert_eq!(std::fs::read(&again).unwrap(), std::fs::read(&p).unwrap());
         let none = HardShare {
             overall: None,
             triggers: 0,

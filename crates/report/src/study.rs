@@ -1,6 +1,7 @@
 //! The standard figure set of a run: Fig. 3 (entropy by step), Fig. 4a (reasoning calls per
 //! trajectory), Fig. 4b (invocations by step and mode) and, given the base variant's
-//! records, Table 4 by step (triggers in hard episodes). Writes the PNGs under
+//! records, Table 4 by step (triggers in hard episodes from decision step 1 on, as in the
+//! paper). Rates carry 95 % intervals: bands on Fig. 3, Wilson error bars on Table 4. Writes the PNGs under
 //! `<dir>/plots/` and returns the [`PlotRef`]s (paths relative to `dir`, where
 //! `results.md` lives) to add to the report with [`StudyReport::upsert_plot`](crate::StudyReport::upsert_plot).
 
@@ -23,6 +24,12 @@ pub const PLOTS_DIR: &str = "plots";
 
 fn pct(v: Option<f64>) -> String {
     v.map_or("n/a".to_string(), |v| format!("{:.1}%", v * 100.0))
+}
+
+fn ci(i: Option<adanav_eval::stats::Interval>) -> String {
+    i.map_or("n/a".to_string(), |i| {
+        format!("[{:.1}%, {:.1}%]", 100.0 * i.lo, 100.0 * i.hi)
+    })
 }
 
 /// Write the figure set for `records` of the variant `name` (scored) into `dir/plots/`,
@@ -48,7 +55,9 @@ pub fn write_study_plots(
         title: format!("{name}: action entropy by decision step (Fig. 3)"),
         caption: format!(
             "Mean action entropy at each decision step over {} successful and {} failed \
-             episodes; only steps reached by at least {MIN_STEP_COUNT} episodes are plotted.",
+             episodes, with 95 % bands (mean +- 1.96 standard errors of the episodes' \
+             entropies at that step); only steps reached by at least {MIN_STEP_COUNT} \
+             episodes are plotted.",
             curves.n_success, curves.n_failure
         ),
     });
@@ -83,13 +92,19 @@ pub fn write_study_plots(
             title: format!("{name}: reasoning triggers in hard episodes (Table 4)"),
             caption: format!(
                 "Hard episodes are the {} of {} the base variant failed; {} of {} triggers \
-                 ({}) fall in them, against {} of the decision steps.",
+                 from decision step {} on ({}, Wilson 95 % {}) fall in them, against {} of \
+                 those decision steps (the chance level). As in the paper, the {} triggers \
+                 at step 0, which fire from the start-of-episode context alone, are left \
+                 out. Error bars: Wilson 95 % per step bin.",
                 share.hard_episodes,
                 share.episodes,
                 share.in_hard,
                 share.triggers,
+                share.first_step,
                 pct(share.overall),
-                pct(share.chance)
+                ci(share.overall_ci95()),
+                pct(share.chance),
+                share.excluded_triggers,
             ),
         });
     }

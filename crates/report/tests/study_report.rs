@@ -96,9 +96,40 @@ fn study_report_is_written_read_back_and_merged() {
         "![AdaNav: action entropy by decision step (Fig. 3)](plots/entropy_by_step.png)"
     ));
     assert!(md.contains("15 episodes per variant."));
-    // SR: 12/15 vs 10/15 -> +13.3 points.
+    // SR: 12/15 vs 10/15 -> +13.3 points; no paired row: the point estimate decides.
     assert!(
-        md.contains("- AdaNav SR vs base: +13.3 points (paper: +10.7; target >= +10.0: met)"),
+        md.contains(
+            "- AdaNav SR vs base: +13.3 points (paper: +10.7; target >= +10.0: met (point \
+             estimate, no interval))"
+        ),
+        "{md}"
+    );
+    // SPL cells carry the bootstrap interval; the Table 4 caption says step 0 is left out.
+    let spl = back.tables[0].rows[1].spl_interval.unwrap();
+    assert!(spl.lo < spl.estimate && spl.estimate < spl.hi);
+    assert!(md.contains(&format!(
+        "| {:.1} [{:.1}, {:.1}] |",
+        100.0 * spl.estimate,
+        100.0 * spl.lo,
+        100.0 * spl.hi
+    )));
+    assert!(md.contains("the 15 triggers at step 0"), "{md}");
+
+    // With the paired row of AdaNav against base, the same claim shows the paired
+    // interval: 15 episodes cannot tell +13.3 from +10 points.
+    let paired = PairedRow::of(("AdaNav", &ada), ("base", &base), 1).unwrap();
+    let mut main = back.tables[0].clone();
+    main.paired = vec![paired];
+    back.upsert_table(main);
+    let c = &back.tables[0].comparisons[0];
+    let i = c.interval.as_ref().unwrap().interval;
+    assert!(i.lo < 10.0 && 10.0 < i.hi, "{i:?}");
+    assert_eq!(c.met, None);
+    let md = render_md(&back);
+    assert!(
+        md.contains(
+            "over 15 episodes; paper: +10.7; target >= +10.0: not distinguishable from the target)"
+        ),
         "{md}"
     );
     assert!(!md.contains("NaN") && !md.contains("n/a"), "{md}");
