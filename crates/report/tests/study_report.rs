@@ -134,3 +134,46 @@ fn study_report_is_written_read_back_and_merged() {
     );
     assert!(!md.contains("NaN") && !md.contains("n/a"), "{md}");
 }
+
+/// The replacements suggested for the CLI's own Comparison literal and its Table 4 line,
+/// written as the CLI calls them (borrowed strings, the HardShare fields).
+#[test]
+fn comparison_constructors_take_what_the_cli_has() {
+    fn absolute(
+        what: &str,
+        value: f64,
+        unit: &str,
+        paper: Option<f64>,
+        target: (&str, bool),
+    ) -> Comparison {
+        Comparison::absolute(
+            what,
+            value,
+            unit,
+            paper,
+            Some(target.0.to_string()),
+            Some(target.1),
+        )
+    }
+    let c = absolute("calls", 2.0, "calls", Some(2.5), ("<= 3", true));
+    assert_eq!(
+        c.render(),
+        "calls: 2.0 calls (paper: 2.5; target <= 3: met (point estimate, no interval))"
+    );
+    let (ada, base) = (records(30, true), records(30, false));
+    let hard = hard_trigger_share(&ada, &base, 2).unwrap();
+    let what = format!(
+        "share of AdaNav's triggers in base-failed episodes from decision step {} on",
+        hard.first_step
+    );
+    let c = Comparison::share(
+        &what,
+        hard.in_hard,
+        hard.triggers,
+        Some(71.0),
+        hard.chance.map(|c| 100.0 * c),
+    );
+    let i = c.interval.as_ref().unwrap().interval;
+    assert!(i.lo <= c.value && c.value <= i.hi);
+    assert!(c.render().starts_with(&what), "{}", c.render());
+}
