@@ -232,14 +232,14 @@ fn absolute(
     paper: Option<f64>,
     target: (&str, bool),
 ) -> Comparison {
-    Comparison {
-        what: what.to_string(),
+    Comparison::absolute(
+        what,
         value,
-        unit: unit.to_string(),
+        unit,
         paper,
-        target: Some(target.0.to_string()),
-        met: Some(target.1),
-    }
+        Some(target.0.to_string()),
+        Some(target.1),
+    )
 }
 
 /// Stage 5: results.md / results.json, plots and the GIF.
@@ -275,20 +275,20 @@ pub fn write_main_report(study: &mut Study, main: &MainRun) -> anyhow::Result<()
             ("<= 3", calls <= 3.0),
         ),
     ];
-    if let Some(share) = hard.overall {
+    if hard.overall.is_some() {
         // The chance level (share of decision steps that lie in base-failed episodes) is
         // what a trigger blind to difficulty would get; say it beside the share.
         let what = format!(
-            "share of AdaNav's triggers in base-failed episodes (chance level {})",
+            "share of AdaNav's triggers in base-failed episodes from decision step {} on (chance level {})",
+            hard.first_step,
             fmt_pct(hard.chance)
         );
-        let chance = hard.chance.unwrap_or(1.0);
-        comparisons.push(absolute(
+        comparisons.push(Comparison::share(
             &what,
-            share * 100.0,
-            "%",
+            hard.in_hard,
+            hard.triggers,
             Some(71.0),
-            ("> chance", share > chance),
+            hard.chance.map(|c| 100.0 * c),
         ));
     }
     let always = row(main, "always")?;
@@ -303,7 +303,7 @@ pub fn write_main_report(study: &mut Study, main: &MainRun) -> anyhow::Result<()
     let n = base.records.len();
     let table = Table {
         id: "main".into(),
-        title: "Main results on val_unseen (Table 5 layout)".into(),
+        title: "Main comparison on val_unseen (Table 5): base, always, fixed interval, random, w/o RL, w/o HP, AdaNav".into(),
         caption: format!(
             "{n} val_unseen episodes per variant (R2R-style), embedded base model `{}`; tau0 = {:.4} nats \
              (percentile {} of per-episode maxima of {} over {} val_seen episodes without reasoning; \
@@ -334,7 +334,7 @@ pub fn write_main_report(study: &mut Study, main: &MainRun) -> anyhow::Result<()
         file: f,
         title: "Base model: action entropy per step, successful vs failed (Fig. 3)".into(),
         caption: format!(
-            "Mean action entropy over {} successful and {} failed base episodes (mean {} vs {} nats).",
+            "Mean action entropy over {} successful and {} failed base episodes (mean {} vs {} nats), with 95 % bands (mean ± 1.96 standard errors of the episodes' entropies at each step; steps with at least 5 episodes).",
             curves.n_success,
             curves.n_failure,
             fmt_opt(curves.mean_success),
@@ -363,12 +363,14 @@ pub fn write_main_report(study: &mut Study, main: &MainRun) -> anyhow::Result<()
         file: f,
         title: "AdaNav: share of triggers in base-failed episodes by step (Table 4)".into(),
         caption: format!(
-            "{} of {} triggers in the {} of {} episodes the base model fails (chance: {}).",
+            "{} of {} triggers from decision step {} on fall in the {} of {} episodes the base model fails (chance: {}); as in the paper, the {} triggers at step 0 are left out. Error bars: Wilson 95 % per step bin.",
             hard.in_hard,
             hard.triggers,
+            hard.first_step,
             hard.hard_episodes,
             hard.episodes,
-            fmt_pct(hard.chance)
+            fmt_pct(hard.chance),
+            hard.excluded_triggers
         ),
     });
     if let Some(p) = write_gif(
