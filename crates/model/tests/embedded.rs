@@ -923,7 +923,7 @@ fn oracle_reasoning_puts_the_oracle_text_of_the_pose_in_context() {
 fn instruction_spans_make_the_summary_clause_a_piece_of_the_instruction() {
     // A committed checkpoint, so that the summary has its trained "done k of n . now : ..."
     // form; the constraint itself is unit-tested in adanav_model::embedded::span.
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/vla-phase8");
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/vla-phase10");
     let instruction = "Walk past the red sofa and turn left into the kitchen. \
                        Go straight and stop near the blue table.";
     let normalized = adanav_model::embedded::oracle::normalize_text(instruction);
