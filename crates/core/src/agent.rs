@@ -50,6 +50,13 @@ pub fn rollout_seed(root: u64, episode_id: &str, rollout_index: u64) -> u64 {
     splitmix64(splitmix64(root ^ splitmix64(h)) ^ rollout_index.wrapping_mul(0x9e37_79b9_7f4a_7c15))
 }
 
+/// The trigger's random stream of the rollout with seed `rollout_seed` (heuristic mode
+/// picks, random triggers, sampled selection): public so that a step-by-step trigger outside
+/// the loop draws the same decisions.
+pub fn decision_rng(rollout_seed: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(splitmix64(rollout_seed ^ 0xa6e7_0000_0000_0001))
+}
+
 fn splitmix64(mut x: u64) -> u64 {
     x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
     x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
@@ -363,7 +370,7 @@ impl Agent<'_> {
             env,
             obs,
             rollout,
-            rng: ChaCha8Rng::seed_from_u64(splitmix64(seed ^ 0xa6e7_0000_0000_0001)),
+            rng: decision_rng(seed),
             hist: EntropyHistory::new(self.cfg.history, self.modes.num_outputs()),
             queue: VecDeque::new(),
             pending: None,

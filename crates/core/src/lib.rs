@@ -43,7 +43,7 @@ pub mod train;
 pub mod trigger;
 pub mod uar;
 
-pub use agent::{rollout_seed, Agent, DecisionSample, Rollout, StepDecision, StreamStats};
+pub use agent::{decision_rng, rollout_seed, Agent, DecisionSample, Rollout, StepDecision, StreamStats};
 pub use calibrate::{calibrate_tau0, Calibration};
 pub use config::{
     AgentConfig, CalibrationConfig, CalibrationStatistic, CostReference, LengthBasis,

@@ -1,0 +1,140 @@
+"""The Gymnasium VLN-CE environment over the embedded simulator.
+
+``gymnasium.make("adanav/VLNCE-v0", data="data/default", split="val_unseen", resolution=224)``
+
+- observation: ``{"rgb": uint8 (H, W, 3), "instruction": str}``; the frame is the buffer the
+  Rust renderer filled, handed to numpy without a copy;
+- actions: ``Discrete(4)`` in VLN-CE's numbering (0 STOP, 1 MOVE_FORWARD, 2 TURN_LEFT,
+  3 TURN_RIGHT);
+- ``reset(seed=..., options={"episode_id": ...})``: the episode by id, else one drawn with
+  the env's seeded generator;
+- ``terminated`` when STOP is called, ``truncated`` at the step cap (500 by default, STOP
+  included);
+- ``info``: ``episode_id``, ``position``, ``heading``, ``distance_to_goal`` (geodesic,
+  metres) and, when the episode ends, ``metrics`` (NE, SR, OS, SPL, TL, steps, oracle NE,
+  nDTW, SDTW) computed by adanav's metrics code;
+- reward: the decrease of the geodesic distance to the goal (Eq. 10's progress term), so
+  an RL baseline has a signal; VLN-CE itself defines none.
+"""
+
+from __future__ import annotations
+
+import os
+import string
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ._native import Simulator
+
+ACTIONS = ("STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT")
+
+
+def dataset_files(data, split, dataset="r2r"):
+    """The episodes and gt files of ``split`` in a generated dataset directory."""
+    if dataset == "r2r":
+        stem = split
+    elif dataset == "rxr":
+        stem = f"{split}_guide"
+    else:
+        raise ValueError(f"dataset {dataset!r}: use 'r2r' or 'rxr'")
+    d = os.path.join(os.fspath(data), dataset, split)
+    episodes = os.path.join(d, f"{stem}.json.gz")
+    gt = os.path.join(d, f"{stem}_gt.json.gz")
+    if not os.path.isfile(episodes):
+        raise FileNotFoundError(
+            f"{episodes} does not exist: generate the dataset with `adanav generate --out "
+            f"{data}` (or adanav.generate_dataset) or pass episodes=")
+    return episodes, (gt if os.path.isfile(gt) else None)
+
+
+def _resolution(resolution):
+    if isinstance(resolution, int):
+        return resolution, resolution
+    w, h = resolution
+    return int(w), int(h)
+
+
+class VLNCEEnv(gym.Env):
+    """One VLN-CE episode at a time on the embedded simulator (see the module docstring)."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(self, data="data/default", split="val_unseen", resolution=224, dataset="r2r",
+                 episodes=None, gt=None, max_steps=None, hfov_deg=None, render_mode=None):
+        if episodes is None:
+            episodes, found_gt = dataset_files(data, split, dataset)
+            gt = gt if gt is not None else found_gt
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode {render_mode!r}: use 'rgb_array' or None")
+        self.render_mode = render_mode
+        w, h = _resolution(resolution)
+        self.sim = Simulator(os.fspath(episodes), w, h, hfov_deg, max_steps,
+                             None if gt is None else os.fspath(gt))
+        self.episode_ids = self.sim.episode_ids()
+        if not self.episode_ids:
+            raise ValueError(f"{episodes}: no episodes")
+        self._index = {e: i for i, e in enumerate(self.episode_ids)}
+        instructions = self.sim.instructions()
+        # Text's default charset is alphanumeric only: admit every character the
+        # instructions use, so observations lie in the space.
+        chars = set(string.printable) | {c for t in instructions for c in t}
+        self.observation_space = spaces.Dict({
+            "rgb": spaces.Box(0, 255, shape=(h, w, 3), dtype=np.uint8),
+            "instruction": spaces.Text(max_length=max(1, max(len(t) for t in instructions)),
+                                       min_length=0, charset=frozenset(chars)),
+        })
+        self.action_space = spaces.Discrete(4)
+        self._frame = None
+        self._obs_instruction = ""
+        self._distance = 0.0
+        self._over = True
+
+    def _info(self, end):
+        position, heading = self.sim.pose()
+        info = {
+            "episode_id": self.episode_id,
+            "position": np.asarray(position, dtype=np.float64),
+            "heading": float(heading),
+            "distance_to_goal": float(self.sim.distance_to_goal()),
+            "steps_taken": int(self.sim.steps_taken()),
+        }
+        if end:
+            info["metrics"] = self.sim.metrics()
+        return info
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        episode_id = (options or {}).get("episode_id")
+        if episode_id is None:
+            index = int(self.np_random.integers(len(self.episode_ids)))
+        else:
+            episode_id = str(episode_id)
+            if episode_id not in self._index:
+                raise KeyError(f"episode_id {episode_id!r} is not in this split")
+            index = self._index[episode_id]
+        frame, instruction, self.episode_id = self.sim.reset(index)
+        self._frame, self._obs_instruction = frame, instruction
+        self._distance = self.sim.distance_to_goal()
+        self._over = False
+        return {"rgb": frame, "instruction": instruction}, self._info(False)
+
+    def step(self, action):
+        if self._over:
+            raise RuntimeError("the episode is over: call reset()")
+        frame, stopped, capped = self.sim.step(int(action))
+        self._frame = frame
+        distance = self.sim.distance_to_goal()
+        # Progress toward the goal (0 when the distance is not finite on either side).
+        reward = float(self._distance - distance) if np.isfinite(distance) and np.isfinite(
+            self._distance) else 0.0
+        self._distance = distance
+        self._over = stopped or capped
+        obs = {"rgb": frame, "instruction": self._obs_instruction}
+        return obs, reward, bool(stopped), bool(capped), self._info(self._over)
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return self._frame
+        return None

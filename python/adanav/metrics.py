@@ -1,0 +1,104 @@
+"""The VLN-CE metrics from Python, computed by adanav's Rust metrics code (the numbers of
+``adanav score``).
+
+- :func:`score_files`: ``adanav score`` over an r2r inference trajectories file;
+- :func:`score`: the same over in-memory trajectories (``{episode_id: [{"position",
+  "heading", "stop"}, ...]}`` or ``{episode_id: (positions (T, 3), stops (T,))}`` arrays);
+- :func:`score_records`: over a ``records.jsonl`` (``adanav eval``, plugin or Ray runs);
+- :func:`episode_metrics`: one episode over arrays, with a straight-line goal distance.
+
+Metric keys: ``distance_to_goal`` (NE), ``success`` (SR), ``oracle_success`` (OS), ``spl``,
+``path_length`` (TL), ``steps_taken``, ``oracle_distance_to_goal``, ``ndtw``, ``sdtw``.
+The returned dict is ``metrics.json``: ``aggregate`` holds the means, ``episodes`` each
+episode's values.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import numpy as np
+
+from . import _native
+
+_OPTS = ("distance", "dtw", "aggregate", "threshold", "missing")
+
+
+def _load(text):
+    return json.loads(text)
+
+
+def score_files(episodes, gt, trajectories, distance="geodesic", dtw="fast", aggregate="vlnce",
+                threshold=3.0, missing="reset", out=None):
+    """``adanav score --episodes E --gt G --trajectories T`` (``out``: also write
+    metrics.json and records.jsonl there)."""
+    return _load(_native.score_files(os.fspath(episodes), os.fspath(gt), os.fspath(trajectories),
+                                     distance, dtw, aggregate, float(threshold), missing,
+                                     None if out is None else os.fspath(out)))
+
+
+def _number(v):
+    v = float(v)
+    if math.isfinite(v):
+        return v
+    return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
+
+
+def _entries(episode_id, traj):
+    if isinstance(traj, tuple) and len(traj) in (2, 3):
+        positions = np.asarray(traj[0], dtype=np.float64)
+        stops = np.asarray(traj[1], dtype=bool)
+        headings = np.zeros(len(positions)) if len(traj) == 2 else np.asarray(traj[2], float)
+        if positions.ndim != 2 or positions.shape[1] != 3:
+            raise ValueError(f"episode {episode_id}: positions must have shape (T, 3), "
+                             f"got {positions.shape}")
+        if stops.shape != (len(positions),) or headings.shape != (len(positions),):
+            raise ValueError(f"episode {episode_id}: stops / headings must have shape "
+                             f"({len(positions)},)")
+        return [{"position": [_number(x) for x in p], "heading": _number(h), "stop": bool(s)}
+                for p, s, h in zip(positions, stops, headings)]
+    out = []
+    for i, e in enumerate(traj):
+        try:
+            out.append({"position": [_number(x) for x in e["position"]],
+                        "heading": _number(e.get("heading", 0.0)), "stop": bool(e["stop"])})
+        except (KeyError, TypeError) as err:
+            raise ValueError(f"episode {episode_id}, entry {i}: needs 'position' and 'stop' "
+                             f"({err})") from None
+    return out
+
+
+def score(episodes, gt, trajectories, distance="geodesic", dtw="fast", aggregate="vlnce",
+          threshold=3.0, missing="reset", out=None):
+    """:func:`score_files` over in-memory trajectories (entry 0 the reset state, then one per
+    env step; the episode ends at the entry with ``stop``)."""
+    body = {str(k): _entries(k, v) for k, v in trajectories.items()}
+    return _load(_native.score_trajectories(os.fspath(episodes), os.fspath(gt), json.dumps(body),
+                                            distance, dtw, aggregate, float(threshold), missing,
+                                            None if out is None else os.fspath(out)))
+
+
+def score_records(episodes, gt, records, out=None):
+    """Scores a records.jsonl as ``adanav eval`` scores its own run (``out``: write
+    metrics.json there)."""
+    return _load(_native.score_records(os.fspath(episodes), os.fspath(gt), os.fspath(records),
+                                       None if out is None else os.fspath(out)))
+
+
+def episode_metrics(positions, stop, reference, goals, threshold=3.0, dtw="fast"):
+    """One episode's metrics: ``positions`` (T, 3) with entry 0 the reset position, whether
+    the last step was STOP, the gt ``reference`` path (K, 3) for nDTW and the ``goals``
+    (G, 3) (straight-line distance to the nearest)."""
+    as3 = lambda name, a: _rows(name, a)  # noqa: E731
+    return _native.episode_metrics(as3("positions", positions), bool(stop),
+                                   as3("reference", reference), as3("goals", goals),
+                                   float(threshold), dtw)
+
+
+def _rows(name, a):
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (N, 3), got {a.shape}")
+    return a.tolist()

@@ -1,0 +1,322 @@
+"""AdaNav as a plugin around a Python model, and optionally a Python environment.
+
+The loop, the action entropy, the trigger (prior, trained UAR block, baselines), the
+records and the scoring are adanav's Rust code (the same ``run_eval`` as ``adanav eval``);
+this module only adapts what a user's objects return.
+
+**Model protocol** (any object; methods marked optional may be missing)::
+
+    begin(slot, episode_id, instruction, seed)   # optional: an episode starts in a slot
+    act(slot, obs) -> dict                       # an action for the current observation
+    reason(slot, mode) -> str | (str, tokens)    # a reasoning text, kept in the context
+    observe(slot, obs)                           # optional: frames of steps without a call
+    end(slot)                                    # optional: the slot's episode ended
+    feature_dims = (obs_dim, instr_dim)          # optional: when act returns features
+
+``act`` returns a dict (or an object with these attributes):
+
+- ``text``: the action text (NaVILA phrasing, e.g. ``"move forward 75 cm"``), parsed by
+  adanav's NaVILA parser unless ``actions`` (a list of ids 0..3) is given;
+- the per-token distributions of the generated action tokens, one of ``logprobs``
+  (top-k log-probabilities per token, with ``vocab_size``), ``probs`` or ``logits`` (full
+  vectors per token); the action entropy H_t is computed from them;
+- optional ``obs_features`` / ``instr_features`` (o_t and I for the UAR block; without
+  them adanav's light local encoder computes them from ``obs["rgb"]`` and the
+  instruction), ``tokens`` (tokens decoded).
+
+``mode`` is ``"description"``, ``"summary"``, ``"error_correction"`` or ``"generic"``.
+
+**Env protocol**: ``env_factory(episode) -> env``, where ``episode`` is the episodes
+file's entry as a dict. ``env.reset()`` returns ``obs`` or ``(obs, info)``;
+``env.step(action)`` returns ``(obs, done)`` or Gymnasium's ``(obs, reward, terminated,
+truncated, info)``. ``distance_to_goal`` (geodesic, metres), ``position`` ([x, y, z]) and
+``heading`` (radians) are read from ``info`` or ``obs``, as habitat-lab's VLN-CE env
+reports them. Without an env factory the embedded simulator runs, with observations
+``{"rgb": (H, W, 3) uint8, "instruction": str}``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+
+import numpy as np
+
+from . import _native
+
+DIST_KINDS = ("logprobs", "probs", "logits")
+
+
+def _get(out, key, default=None):
+    if isinstance(out, dict):
+        return out.get(key, default)
+    return getattr(out, key, default)
+
+
+def _rows(name, d):
+    if isinstance(d, np.ndarray):
+        if d.ndim != 2:
+            raise ValueError(f"act(): {name} must be one vector per generated token (2-D), "
+                             f"got shape {d.shape}")
+        return d.astype(np.float32, copy=False).tolist()
+    return [np.asarray(r, dtype=np.float32).tolist() for r in d]
+
+
+def _vector(name, v):
+    if v is None:
+        return None
+    return np.asarray(v, dtype=np.float32).reshape(-1).tolist()
+
+
+class _ModelAdapter:
+    """The canonical protocol the Rust side calls (plain values only)."""
+
+    def __init__(self, model):
+        if not callable(getattr(model, "act", None)):
+            raise TypeError(f"{type(model).__name__} has no act(slot, obs) method")
+        if not callable(getattr(model, "reason", None)):
+            raise TypeError(f"{type(model).__name__} has no reason(slot, mode) method")
+        self.model = model
+        dims = getattr(model, "feature_dims", None)
+        if callable(dims):
+            dims = dims()
+        self.own_features = dims is not None
+        self.dims = tuple(dims) if dims is not None else (_native.OBS_FEATURE_DIM,
+                                                          _native.INSTR_FEATURE_DIM)
+
+    def feature_dims(self):
+        return self.dims
+
+    def begin(self, slot, episode_id, instruction, seed):
+        f = getattr(self.model, "begin", None)
+        if f is not None:
+            f(slot, episode_id, instruction, seed)
+
+    def act(self, slot, obs):
+        out = self.model.act(slot, obs)
+        text = _get(out, "text")
+        if not isinstance(text, str):
+            raise TypeError(f"act() must return a 'text' string, got {type(text).__name__}")
+        kinds = [k for k in DIST_KINDS if _get(out, k) is not None]
+        if len(kinds) != 1:
+            raise ValueError("act() must return exactly one of 'logprobs' (top-k per token, "
+                             "with 'vocab_size'), 'probs' or 'logits' (full vectors per token); "
+                             f"got {kinds or 'none'}")
+        kind = kinds[0]
+        vocab = int(_get(out, "vocab_size", 0) or 0)
+        actions = _get(out, "actions")
+        if actions is not None:
+            actions = [int(a) for a in actions]
+            if any(a < 0 or a > 3 for a in actions):
+                raise ValueError(f"act(): actions {actions} must be ids 0..3")
+        obs_f = _vector("obs_features", _get(out, "obs_features"))
+        instr_f = _vector("instr_features", _get(out, "instr_features"))
+        rgb = None
+        if obs_f is None:
+            rgb = obs.get("rgb") if isinstance(obs, dict) else getattr(obs, "rgb", None)
+            if rgb is not None:
+                rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
+        tokens = _get(out, "tokens")
+        return (text, actions, kind, _rows(kind, _get(out, kind)), vocab, obs_f, instr_f,
+                None if tokens is None else int(tokens), rgb)
+
+    def reason(self, slot, mode):
+        out = self.model.reason(slot, mode)
+        if isinstance(out, str):
+            return out, len(out.split())
+        if isinstance(out, tuple):
+            return str(out[0]), int(out[1])
+        return str(_get(out, "text")), int(_get(out, "tokens", 0))
+
+    def observe(self, slot, obs):
+        f = getattr(self.model, "observe", None)
+        if f is not None:
+            f(slot, obs)
+
+    def end(self, slot):
+        f = getattr(self.model, "end", None)
+        if f is not None:
+            f(slot)
+
+
+def _lookup(key, info, obs):
+    for src in (info, obs):
+        if isinstance(src, dict) and key in src:
+            return src[key]
+    raise KeyError(f"the env reported no {key!r} (in info or obs)")
+
+
+class _EnvAdapter:
+    """One user env in the canonical protocol: reset -> (obs, distance, position, heading);
+    step -> (obs, done, distance, position, heading)."""
+
+    def __init__(self, env, episode_id):
+        self.env, self.episode_id = env, episode_id
+
+    def _state(self, obs, info):
+        try:
+            d = float(_lookup("distance_to_goal", info, obs))
+            p = [float(x) for x in np.asarray(_lookup("position", info, obs)).reshape(3)]
+            h = float(_lookup("heading", info, obs))
+        except (KeyError, ValueError) as e:
+            raise ValueError(f"episode {self.episode_id}: {e}") from None
+        return d, p, h
+
+    def reset(self):
+        out = self.env.reset()
+        obs, info = out if isinstance(out, tuple) and len(out) == 2 else (out, {})
+        return (obs, *self._state(obs, info))
+
+    def step(self, action):
+        out = self.env.step(action)
+        if isinstance(out, tuple) and len(out) == 5:
+            obs, _reward, terminated, truncated, info = out
+            done = bool(terminated or truncated)
+        elif isinstance(out, tuple) and len(out) == 2:
+            (obs, done), info = out, {}
+        else:
+            raise ValueError(f"episode {self.episode_id}: step() must return (obs, done) or "
+                             "(obs, reward, terminated, truncated, info)")
+        return (obs, bool(done), *self._state(obs, info))
+
+
+def _factory(env_factory):
+    if env_factory is None:
+        return None
+
+    def make(episode_json):
+        ep = json.loads(episode_json)
+        return _EnvAdapter(env_factory(ep), ep.get("episode_id"))
+
+    return make
+
+
+def gym_env_factory(env):
+    """An env factory over one Gymnasium env that takes ``options={"episode_id": ...}``
+    (such as ``adanav/VLNCE-v0``): each episode resets it to that episode."""
+    class _Episode:
+        def __init__(self, episode_id):
+            self.episode_id = episode_id
+
+        def reset(self):
+            return env.reset(options={"episode_id": self.episode_id})
+
+        def step(self, action):
+            return env.step(action)
+
+    return lambda episode: _Episode(episode["episode_id"])
+
+
+def _model_id(model, model_id):
+    if model_id is None:
+        model_id = {"python_model": f"{type(model).__module__}.{type(model).__qualname__}"}
+    return json.dumps(model_id)
+
+
+def _path(p):
+    return None if p is None else os.fspath(p)
+
+
+def _resolution(resolution):
+    if isinstance(resolution, int):
+        return resolution, resolution
+    return int(resolution[0]), int(resolution[1])
+
+
+def evaluate(model, episodes, out, env_factory=None, gt=None, reasoning="none", uar=None,
+             calibration=None, modes="all", limit=None, batch=1, resume=False, seed=0,
+             resolution=224, hfov_deg=None, max_steps=None, model_id=None):
+    """``adanav eval`` around a Python ``model`` (see the module docstring): records.jsonl
+    (one line per episode, written as it ends), run.json and metrics.json in ``out``.
+    ``reasoning``: none, always, every-N, random-P, or prior / learned / adanav with
+    ``uar`` (a training run directory) or, for prior, ``calibration``. ``model_id`` (any
+    JSON value) names the model in run.json so that ``resume`` refuses another model's
+    records. Returns the summary (``ran``, ``skipped``, ``wall_s``, ``metrics``)."""
+    w, h = _resolution(resolution)
+    text = _native.evaluate_plugin(
+        _ModelAdapter(model), os.fspath(episodes), os.fspath(out), _factory(env_factory),
+        _path(gt), reasoning, _path(uar), _path(calibration), modes, limit, batch, resume,
+        seed, w, h, hfov_deg, max_steps, _model_id(model, model_id))
+    return json.loads(text)
+
+
+def train(model, episodes, out, config=None, tau0=None, env_factory=None, resume=False,
+          max_iterations_this_call=None, resolution=224, hfov_deg=None, max_steps=None):
+    """``adanav train`` (Heuristic-to-RL training of the UAR block) around a Python model:
+    ``config`` is a dict of ``TrainConfig`` keys or a TOML file (configs/train.toml; omitted
+    keys take their defaults), ``tau0`` the calibrated threshold. The run directory ``out``
+    holds the log and the checkpoint that ``evaluate(..., uar=out)`` loads. Returns
+    ``{"iterations_done", "logs"}``."""
+    if config is None:
+        config = {}
+    elif not isinstance(config, dict):
+        import tomllib
+        with open(config, "rb") as f:
+            config = tomllib.load(f)
+    w, h = _resolution(resolution)
+    text = _native.train_plugin(
+        _ModelAdapter(model), os.fspath(episodes), os.fspath(out), json.dumps(config),
+        tau0, _factory(env_factory), resume, max_iterations_this_call, w, h, hfov_deg,
+        max_steps)
+    return json.loads(text)
+
+
+def evaluate_embedded(episodes, out, checkpoint=None, gt=None, reasoning="none", uar=None,
+                      calibration=None, modes="all", limit=None, batch=8, resume=False, seed=0):
+    """``adanav eval --model embedded`` in this process (the default checkpoint is compiled
+    in). Returns the summary (with ``throughput``)."""
+    return json.loads(_native.evaluate_embedded(
+        os.fspath(episodes), os.fspath(out), _path(checkpoint), _path(gt), reasoning,
+        _path(uar), _path(calibration), modes, limit, batch, resume, seed))
+
+
+def action_entropy(logprobs=None, vocab_size=None, probs=None, logits=None, bound="lower"):
+    """The action entropy H_t (Eq. 5, nats): the mean per-token entropy of the generated
+    action tokens, exact from full ``probs`` / ``logits`` per token, bracketed from top-k
+    ``logprobs`` (``bound``: lower, upper or mid of the bracket)."""
+    given = [(k, v) for k, v in (("logprobs", logprobs), ("probs", probs), ("logits", logits))
+             if v is not None]
+    if len(given) != 1:
+        raise ValueError("give exactly one of logprobs (with vocab_size), probs or logits")
+    kind, d = given[0]
+    value, _lower, _upper, _exact = _native.action_entropy_of(kind, _rows(kind, d),
+                                                               int(vocab_size or 0), bound)
+    return value
+
+
+class Trigger:
+    """The trigger alone, for users who keep their own loop::
+
+        t = Trigger("adanav", uar="runs/train")    # or "prior" with calibration=, "every-5", ...
+        t.begin(episode_id)
+        mode = t.decide(entropy, obs_feature, instruction_feature)   # None: no reasoning
+
+    It keeps the episode's entropy history, runs the UAR block and the prior, fuses them
+    (Eq. 9) and selects, with the agent loop's random stream (seeded from ``seed`` and the
+    episode id), so the decisions equal those ``evaluate`` makes for the same entropies.
+    ``last_p_final`` holds p_final of the last lambda-based decision."""
+
+    def __init__(self, reasoning="adanav", uar=None, calibration=None, modes="all", seed=0):
+        self._t = _native.Trigger(reasoning, _path(uar), _path(calibration), modes, seed)
+        self.last_p_final = None
+
+    @property
+    def feature_dims(self):
+        return self._t.feature_dims
+
+    def begin(self, episode_id, rollout_index=0):
+        self._t.begin(str(episode_id), rollout_index)
+        self.last_p_final = None
+
+    def decide(self, entropy, obs_feature=None, instruction_feature=None):
+        mode, p = self._t.decide(float(entropy), _vector("obs_feature", obs_feature),
+                                 _vector("instruction_feature", instruction_feature))
+        self.last_p_final = p
+        return mode
+
+
+
+__all__ = ["Trigger", "action_entropy", "evaluate", "evaluate_embedded", "gym_env_factory",
+           "train"]

@@ -1,0 +1,117 @@
+//! The trigger options of `adanav eval` (`--reasoning`, `--uar`, `--calibration`,
+//! `--modes`) for the Python entry points, resolved the way the CLI resolves them.
+
+use std::path::Path;
+
+use adanav::checkpoint::load_meta;
+use adanav::schedule::lambda_at;
+use adanav::{Calibration, ModeSetKind, PriorConfig, TriggerKind, UarBlock};
+use adanav_eval::ReasoningMode;
+use adanav_model::eval::{LearnedPolicy, Reasoning};
+use pyo3::prelude::*;
+
+use crate::err;
+
+/// A reasoning mode from its name.
+pub(crate) fn mode_named(name: &str) -> PyResult<ReasoningMode> {
+    serde_json::from_value(serde_json::Value::String(name.replace('-', "_"))).map_err(|_| {
+        err(format!(
+            "mode {name:?}: use description, summary, error_correction or generic"
+        ))
+    })
+}
+
+/// The enabled modes from `all`, `generic` or one mode's name.
+pub(crate) fn modes_named(name: &str) -> PyResult<ModeSetKind> {
+    match name {
+        "all" => Ok(ModeSetKind::All),
+        "generic" => Ok(ModeSetKind::Generic),
+        other => Ok(ModeSetKind::Single(mode_named(other).map_err(|_| {
+            err(format!(
+                "modes {other:?}: use all, description, summary, error_correction or generic"
+            ))
+        })?)),
+    }
+}
+
+/// The trigger kind of a lambda-based `reasoning` value, `None` for the heuristics.
+pub(crate) fn learned_kind(reasoning: &str) -> Option<TriggerKind> {
+    match reasoning {
+        "prior" => Some(TriggerKind::PriorOnly),
+        "learned" => Some(TriggerKind::LearnedOnly),
+        "adanav" => Some(TriggerKind::AdaNav),
+        _ => None,
+    }
+}
+
+/// A trained block from an `adanav train` run directory, with the schedule's lambda where
+/// training stopped, its prior and its modes.
+pub(crate) fn load_uar(dir: &Path) -> PyResult<(UarBlock, f64, PriorConfig, ModeSetKind)> {
+    let meta = load_meta(dir)
+        .map_err(|e| err(format!("reading the training run {}: {e}", dir.display())))?
+        .ok_or_else(|| {
+            err(format!(
+                "{} holds no checkpoint.json: train a UAR block there first",
+                dir.display()
+            ))
+        })?;
+    let path = dir.join(&meta.uar_file);
+    let uar = UarBlock::load(&path, meta.dims)
+        .map_err(|e| err(format!("loading the UAR block {}: {e}", path.display())))?;
+    let lambda = lambda_at(
+        &meta.config.schedule,
+        meta.iterations_done,
+        meta.config.iterations,
+    );
+    Ok((uar, lambda, meta.config.prior, meta.config.modes))
+}
+
+/// `--reasoning` with `--uar` / `--calibration`: the heuristic trigger, or the
+/// lambda-based policy (whose trained modes replace `modes`).
+pub(crate) fn resolve(
+    reasoning: &str,
+    uar: Option<&Path>,
+    calibration: Option<&Path>,
+    modes: ModeSetKind,
+) -> PyResult<(Reasoning, Option<LearnedPolicy>, ModeSetKind)> {
+    let Some(kind) = learned_kind(reasoning) else {
+        let r: Reasoning = reasoning
+            .parse()
+            .map_err(|e: String| err(format!("reasoning {e}, prior, learned or adanav")))?;
+        return Ok((r, None, modes));
+    };
+    if let Some(dir) = uar {
+        let (uar, lambda, prior, trained) = load_uar(dir)?;
+        let policy = LearnedPolicy {
+            kind,
+            uar: Some(uar),
+            prior,
+            lambda,
+        };
+        return Ok((Reasoning::None, Some(policy), trained));
+    }
+    match (kind, calibration) {
+        (TriggerKind::PriorOnly, Some(p)) => {
+            let cal = Calibration::load(p)
+                .map_err(|e| err(format!("reading {}: {e}", p.display())))?;
+            let policy = LearnedPolicy {
+                kind,
+                uar: None,
+                prior: PriorConfig {
+                    tau0: cal.tau0,
+                    ..PriorConfig::default()
+                },
+                lambda: 1.0,
+            };
+            Ok((Reasoning::None, Some(policy), modes))
+        }
+        _ => Err(err(format!(
+            "reasoning {reasoning:?} needs uar=<adanav train run directory>{}",
+            if kind == TriggerKind::PriorOnly {
+                " or calibration=<calibration.json>"
+            } else {
+                ""
+            }
+        ))),
+    }
+}

@@ -1,0 +1,286 @@
+//! `Simulator`: one episodes file (R2R-CE / RxR-CE schema) on the embedded simulator, one
+//! episode at a time, for the Gymnasium env. Frames are handed to numpy without a copy
+//! (the Vec the renderer filled becomes the array's buffer). At the end of an episode the
+//! VLN-CE metrics come from `adanav_eval::EpisodeMeasures` over the positions taken, with
+//! the gt file's reference path and the task's geodesic goal fields.
+
+use std::path::PathBuf;
+
+use adanav::{EnvSource, NavEnv};
+use adanav_eval::{EpisodeMeasures, GoalDistance, MeasureConfig};
+use adanav_model::sim_env::{SimEnv, SimEnvConfig, SimEnvSource};
+use adanav_sim::render::Camera;
+use adanav_sim::{Action, GtFile};
+use numpy::{PyArray1, PyArrayMethods};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::err;
+
+/// An RGB frame as a (height, width, 3) uint8 array that owns `rgb` (no copy).
+pub(crate) fn frame_array(
+    py: Python<'_>,
+    rgb: Vec<u8>,
+    width: u32,
+    height: u32,
+) -> PyResult<Py<PyAny>> {
+    let flat = PyArray1::from_vec(py, rgb);
+    Ok(flat
+        .reshape([height as usize, width as usize, 3])?
+        .into_any()
+        .unbind())
+}
+
+/// The simulator config of a resolution and step cap (VLN-CE R2R defaults otherwise).
+pub(crate) fn sim_config(
+    width: u32,
+    height: u32,
+    hfov_deg: Option<f64>,
+    max_steps: Option<usize>,
+) -> PyResult<SimEnvConfig> {
+    let mut cfg = SimEnvConfig::default();
+    cfg.camera = Camera {
+        width,
+        height,
+        hfov_deg: hfov_deg.unwrap_or(cfg.camera.hfov_deg),
+        ..cfg.camera
+    };
+    cfg.camera.validate().map_err(err)?;
+    if let Some(n) = max_steps {
+        if n == 0 {
+            return Err(err("max_steps: must be at least 1"));
+        }
+        cfg.agent.max_steps = n;
+    }
+    Ok(cfg)
+}
+
+struct Goal<'a>(&'a adanav_sim::task::NavTask);
+
+impl GoalDistance for Goal<'_> {
+    fn distance(&self, pos: [f64; 3]) -> f64 {
+        self.0.distance_from(pos)
+    }
+}
+
+/// The embedded simulator over an episodes file.
+#[pyclass(module = "adanav._native")]
+pub struct Simulator {
+    source: SimEnvSource,
+    episodes_path: PathBuf,
+    gt: Option<GtFile>,
+    env: Option<SimEnv>,
+    /// Positions since reset (entry 0 the reset position) and whether STOP was called.
+    positions: Vec<[f64; 3]>,
+    success_distance: f64,
+    cfg: SimEnvConfig,
+}
+
+impl Simulator {
+    fn env(&self) -> PyResult<&SimEnv> {
+        self.env
+            .as_ref()
+            .ok_or_else(|| err("no episode running: call reset first"))
+    }
+}
+
+#[pymethods]
+impl Simulator {
+    /// Episodes of `episodes` (`.json` / `.json.gz`); `gt` is the gt file with the reference
+    /// paths the end-of-episode metrics need (`None`: no nDTW / SDTW, NE / SR / OS / SPL
+    /// still given).
+    #[new]
+    #[pyo3(signature = (episodes, width=224, height=224, hfov_deg=None, max_steps=None, gt=None))]
+    fn new(
+        episodes: PathBuf,
+        width: u32,
+        height: u32,
+        hfov_deg: Option<f64>,
+        max_steps: Option<usize>,
+        gt: Option<PathBuf>,
+    ) -> PyResult<Self> {
+        let cfg = sim_config(width, height, hfov_deg, max_steps)?;
+        let source = SimEnvSource::from_file(&episodes, cfg).map_err(err)?;
+        let gt = match gt {
+            Some(p) => Some(
+                adanav_sim::read_gt(&p).map_err(|e| err(format!("{}: {e}", p.display())))?,
+            ),
+            None => None,
+        };
+        Ok(Simulator {
+            source,
+            episodes_path: episodes,
+            gt,
+            env: None,
+            positions: Vec::new(),
+            success_distance: MeasureConfig::default().success_distance,
+            cfg,
+        })
+    }
+
+    /// Number of episodes.
+    fn __len__(&self) -> usize {
+        self.source.len()
+    }
+
+    /// Episode ids in file order.
+    fn episode_ids(&self) -> Vec<String> {
+        self.source
+            .episodes()
+            .iter()
+            .map(|e| e.episode_id.0.clone())
+            .collect()
+    }
+
+    /// Instructions in file order.
+    fn instructions(&self) -> Vec<String> {
+        self.source
+            .episodes()
+            .iter()
+            .map(|e| e.instruction.instruction_text.clone())
+            .collect()
+    }
+
+    /// The step cap (env steps, STOP included).
+    #[getter]
+    fn max_steps(&self) -> usize {
+        self.cfg.agent.max_steps
+    }
+
+    /// Starts episode `index`; returns (frame, instruction, episode id).
+    fn reset(&mut self, py: Python<'_>, index: usize) -> PyResult<(Py<PyAny>, String, String)> {
+        let mut env = self.source.make(index).map_err(err)?;
+        let frame = py.allow_threads(|| env.reset()).map_err(err)?;
+        self.positions.clear();
+        self.positions.push(env.pose().position);
+        let out = (
+            frame_array(py, frame.rgb, frame.width, frame.height)?,
+            env.instruction().to_string(),
+            env.episode_id().to_string(),
+        );
+        self.env = Some(env);
+        Ok(out)
+    }
+
+    /// One primitive action (0 STOP, 1 MOVE_FORWARD, 2 TURN_LEFT, 3 TURN_RIGHT); returns
+    /// (frame, stop called, step cap reached).
+    fn step(&mut self, py: Python<'_>, action: i64) -> PyResult<(Py<PyAny>, bool, bool)> {
+        let a = u8::try_from(action)
+            .ok()
+            .and_then(Action::from_id)
+            .ok_or_else(|| err(format!("action {action}: must be 0 (STOP), 1 (MOVE_FORWARD), 2 (TURN_LEFT) or 3 (TURN_RIGHT)")))?;
+        let max_steps = self.cfg.agent.max_steps;
+        let env = self
+            .env
+            .as_mut()
+            .ok_or_else(|| err("no episode running: call reset first"))?;
+        if env.stop_called() || env.steps_taken() as usize >= max_steps {
+            return Err(err(format!(
+                "episode {} is over: call reset",
+                env.episode_id()
+            )));
+        }
+        let (frame, _done) = py.allow_threads(|| env.step(a)).map_err(err)?;
+        self.positions.push(env.pose().position);
+        let stopped = env.stop_called();
+        let capped = !stopped && env.steps_taken() as usize >= max_steps;
+        Ok((
+            frame_array(py, frame.rgb, frame.width, frame.height)?,
+            stopped,
+            capped,
+        ))
+    }
+
+    /// The agent's pose: (position [x, y, z], heading radians).
+    fn pose(&self) -> PyResult<([f64; 3], f64)> {
+        let p = self.env()?.pose();
+        Ok((p.position, p.heading))
+    }
+
+    /// Geodesic distance to the nearest goal, metres (inf when unreachable).
+    fn distance_to_goal(&self) -> PyResult<f64> {
+        Ok(self.env()?.distance_to_goal())
+    }
+
+    /// Env steps since reset, STOP included.
+    fn steps_taken(&self) -> PyResult<u32> {
+        Ok(self.env()?.steps_taken())
+    }
+
+    /// The running episode's VLN-CE metrics over the positions so far (NE, SR, OS, SPL,
+    /// TL, steps, oracle NE, and with a gt file nDTW and SDTW), as `adanav score` computes
+    /// them.
+    fn metrics<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let env = self.env()?;
+        let id = env.episode_id();
+        let reference: Vec<[f64; 3]> = match &self.gt {
+            Some(gt) => gt
+                .get(id)
+                .ok_or_else(|| err(format!("episode {id}: not in the gt file")))?
+                .locations
+                .clone(),
+            None => Vec::new(),
+        };
+        let goal = Goal(env.task());
+        let cfg = MeasureConfig {
+            success_distance: self.success_distance,
+            ..MeasureConfig::default()
+        };
+        let mut m = EpisodeMeasures::reset(&goal, &reference, cfg, self.positions[0]);
+        let n = self.positions.len();
+        for (i, p) in self.positions.iter().enumerate().skip(1) {
+            m.step(*p, env.stop_called() && i + 1 == n);
+        }
+        let v = m.metrics();
+        let d = crate::metrics::metrics_dict(py, &v)?;
+        if self.gt.is_none() {
+            d.del_item("ndtw")?;
+            d.del_item("sdtw")?;
+        }
+        Ok(d)
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Simulator({}, {} episodes)",
+            self.episodes_path.display(),
+            self.source.len()
+        )
+    }
+}
+
+pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(generate_dataset, m)?)?;
+    m.add_class::<Simulator>()
+}
+
+/// `adanav generate`: an R2R-CE + RxR-CE dataset under `out` (small sizes for tests and
+/// examples); returns the number of episodes per split as a dict.
+#[pyfunction]
+#[pyo3(signature = (out, train=3000, val_seen=1000, val_unseen=1000, train_houses=None, val_unseen_houses=None, seed=0))]
+fn generate_dataset(
+    py: Python<'_>,
+    out: PathBuf,
+    train: usize,
+    val_seen: usize,
+    val_unseen: usize,
+    train_houses: Option<usize>,
+    val_unseen_houses: Option<usize>,
+    seed: u64,
+) -> PyResult<String> {
+    use adanav_sim::dataset::DatasetConfig;
+    let d = DatasetConfig::default();
+    let cfg = DatasetConfig {
+        seed,
+        train_episodes: train,
+        val_seen_episodes: val_seen,
+        val_unseen_episodes: val_unseen,
+        train_houses: train_houses.unwrap_or(if train + val_seen > 0 { d.train_houses } else { 0 }),
+        val_unseen_houses: val_unseen_houses.unwrap_or(d.val_unseen_houses),
+        ..d
+    };
+    let summary = py
+        .allow_threads(|| adanav_sim::dataset::generate_dataset(&cfg, &out, &|_| {}))
+        .map_err(|e| err(format!("{}: {e}", out.display())))?;
+    Ok(format!("{summary:?}"))
+}
