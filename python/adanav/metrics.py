@@ -9,8 +9,8 @@
 
 Metric keys: ``distance_to_goal`` (NE), ``success`` (SR), ``oracle_success`` (OS), ``spl``,
 ``path_length`` (TL), ``steps_taken``, ``oracle_distance_to_goal``, ``ndtw``, ``sdtw``.
-The returned dict is ``metrics.json``: ``aggregate`` holds the means, ``episodes`` each
-episode's values.
+The returned dict is ``metrics.json`` (non-finite values as floats): ``aggregate`` holds the
+means, ``per_episode`` each episode's values.
 """
 
 from __future__ import annotations
@@ -26,8 +26,22 @@ from . import _native
 _OPTS = ("distance", "dtw", "aggregate", "threshold", "missing")
 
 
+_NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
+
+
+def _floats(v):
+    # metrics.json spells non-finite values as strings (JSON has no inf / NaN).
+    if isinstance(v, dict):
+        return {k: _floats(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_floats(x) for x in v]
+    if isinstance(v, str) and v in _NON_FINITE:
+        return _NON_FINITE[v]
+    return v
+
+
 def _load(text):
-    return json.loads(text)
+    return _floats(json.loads(text))
 
 
 def score_files(episodes, gt, trajectories, distance="geodesic", dtw="fast", aggregate="vlnce",
