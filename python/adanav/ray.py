@@ -274,6 +274,98 @@ class Evaluation:
         return summary
 
 
+class _RolloutWorker:
+    """One Ray actor of distributed training: its own model and envs, rebuilt once."""
+
+    def __init__(self, spec):
+        from . import plugin
+        self.spec = spec
+        self.model = None
+        if spec["model_factory"] is not None:
+            self.model = plugin._ModelAdapter(spec["model_factory"]())
+        self.env_factory = plugin._factory(spec["env_factory"])
+
+    def feature_dims(self):
+        if self.model is None:
+            return tuple(_native.embedded_feature_dims(self.spec["checkpoint"]))
+        return tuple(self.model.feature_dims())
+
+    def rollouts(self, uar_bytes, lam, jobs):
+        s = self.spec
+        w, h = s["resolution"]
+        return _native.train_rollouts(s["episodes"], s["config_json"], uar_bytes, lam, jobs,
+                                      self.model, s["checkpoint"], self.env_factory, w, h,
+                                      s["hfov_deg"], s["max_steps"])
+
+
+def train(episodes, out, workers=2, config=None, tau0=None, model_factory=None,
+          env_factory=None, checkpoint=None, resume=False, max_iterations_this_call=None,
+          resolution=224, hfov_deg=None, max_steps=None, max_restarts=3,
+          num_cpus_per_worker=1):
+    """Heuristic-to-RL training of the UAR block (``adanav train``) with each iteration's
+    group rollouts on Ray actors and the update on the driver. The embedded model, or
+    ``model_factory()`` built in each actor; ``config`` and ``tau0`` as
+    :func:`adanav.train`. The jobs of an iteration are split evenly over the actors; an
+    actor that dies is replaced and its share rerun (rollouts are seeded, so the rerun
+    gives the same ones). The trained block equals :func:`adanav.train`'s for the same
+    config and seed. Returns ``{"iterations_done", "logs"}``."""
+    from .plugin import _resolution
+    if config is None:
+        config = {}
+    elif not isinstance(config, dict):
+        import tomllib
+        with open(config, "rb") as f:
+            config = tomllib.load(f)
+    config = json.loads(json.dumps(config))
+    if tau0 is not None:
+        config.setdefault("prior", {})["tau0"] = float(tau0)
+    if not ray.is_initialized():
+        ray.init(num_cpus=max(workers, 1), include_dashboard=False)
+    spec = dict(episodes=os.fspath(episodes), config_json=json.dumps(config),
+                model_factory=model_factory, env_factory=env_factory,
+                checkpoint=None if checkpoint is None else os.fspath(checkpoint),
+                resolution=_resolution(resolution), hfov_deg=hfov_deg, max_steps=max_steps)
+    cls = ray.remote(num_cpus=num_cpus_per_worker)(_RolloutWorker)
+    actors = [cls.remote(spec) for _ in range(workers)]
+    state = {"restarts": 0}
+
+    def rollout_fn(uar_bytes, lam, jobs):
+        weights = ray.put(uar_bytes)
+        n = len(actors)
+        bounds = [round(k * len(jobs) / n) for k in range(n + 1)]
+        chunks = [jobs[bounds[k]:bounds[k + 1]] for k in range(n)]
+        results = [None] * n
+        pending = {actors[k].rollouts.remote(weights, lam, chunks[k]): k
+                   for k in range(n) if chunks[k]}
+        for k in range(n):
+            if not chunks[k]:
+                results[k] = []
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            k = pending.pop(done[0])
+            try:
+                results[k] = ray.get(done[0])
+            except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError):
+                state["restarts"] += 1
+                if state["restarts"] > max_restarts:
+                    raise
+                actors[k] = cls.remote(spec)
+                pending[actors[k].rollouts.remote(weights, lam, chunks[k])] = k
+        return [r for chunk in results for r in chunk]
+
+    try:
+        dims = ray.get(actors[0].feature_dims.remote())
+        text = _native.train_distributed(tuple(dims), _native.count_episodes(spec["episodes"]),
+                                         os.fspath(out), spec["config_json"], rollout_fn,
+                                         resume, max_iterations_this_call)
+    finally:
+        for a in actors:
+            ray.kill(a)
+    result = json.loads(text)
+    result["restarts"] = state["restarts"]
+    return result
+
+
 def _raw_lines(path):
     if not os.path.exists(path):
         return []

@@ -54,15 +54,23 @@ fn default_checkpoint() -> PyResult<PathBuf> {
     }
     for (file, bytes) in EMBEDDED {
         let path = dir.join(file);
-        std::fs::create_dir_all(&dir)
-            .map_err(|e| err(format!("creating {} (set ADANAV_CACHE): {e}", dir.display())))?;
-        adanav_sim::write_atomic(&path, bytes)
-            .map_err(|e| err(format!("writing {} (set ADANAV_CACHE): {e}", path.display())))?;
+        std::fs::create_dir_all(&dir).map_err(|e| {
+            err(format!(
+                "creating {} (set ADANAV_CACHE): {e}",
+                dir.display()
+            ))
+        })?;
+        adanav_sim::write_atomic(&path, bytes).map_err(|e| {
+            err(format!(
+                "writing {} (set ADANAV_CACHE): {e}",
+                path.display()
+            ))
+        })?;
     }
     Ok(dir)
 }
 
-fn load(checkpoint: Option<PathBuf>) -> PyResult<EmbeddedModel> {
+pub(crate) fn load(checkpoint: Option<PathBuf>) -> PyResult<EmbeddedModel> {
     let dir = match checkpoint {
         Some(p) => p,
         None => default_checkpoint()?,
@@ -117,8 +125,7 @@ fn evaluate_embedded(
     let summary = py
         .allow_threads(|| run_eval(&mut model, &opts, |line| eprintln!("{line}")))
         .map_err(err)?;
-    let records =
-        adanav_model::eval::read_records(&out.join("records.jsonl")).map_err(err)?;
+    let records = adanav_model::eval::read_records(&out.join("records.jsonl")).map_err(err)?;
     let mut t = StepThroughput::from_records(&records, summary.wall_s);
     t.slot_occupancy = Some(summary.slot_occupancy);
     let metrics = match &summary.report {
@@ -158,14 +165,16 @@ fn write_episode_subset(
     let rd = |p: &Path, e: adanav_sim::SimError| err(format!("{}: {e}", p.display()));
     let mut file = adanav_sim::read_episodes(&src).map_err(|e| rd(&src, e))?;
     let want: HashSet<&str> = ids.iter().map(String::as_str).collect();
-    let have: HashSet<String> = file.episodes.iter().map(|e| e.episode_id.0.clone()).collect();
+    let have: HashSet<String> = file
+        .episodes
+        .iter()
+        .map(|e| e.episode_id.0.clone())
+        .collect();
     if let Some(missing) = ids.iter().find(|i| !have.contains(i.as_str())) {
-        return Err(err(format!(
-            "{}: no episode {missing:?}",
-            src.display()
-        )));
+        return Err(err(format!("{}: no episode {missing:?}", src.display())));
     }
-    file.episodes.retain(|e| want.contains(e.episode_id.0.as_str()));
+    file.episodes
+        .retain(|e| want.contains(e.episode_id.0.as_str()));
     adanav_sim::write_episodes(&dst, &file).map_err(|e| rd(&dst, e))?;
     if let (Some(sg), Some(dg)) = (src_gt, dst_gt) {
         let mut gt = adanav_sim::read_gt(&sg).map_err(|e| rd(&sg, e))?;

@@ -8,6 +8,7 @@ use pyo3::create_exception;
 use pyo3::exceptions::PyRuntimeError;
 use pyo3::prelude::*;
 
+mod distributed;
 mod embedded;
 mod metrics;
 mod plugin;
@@ -35,5 +36,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     metrics::register(m)?;
     plugin::register(m)?;
     embedded::register(m)?;
+    distributed::register(m)?;
     Ok(())
 }

@@ -44,7 +44,10 @@ pub(crate) fn score_config(
 /// One episode's metrics as a dict (NE as `distance_to_goal`, SR `success`, OS
 /// `oracle_success`, SPL `spl`, TL `path_length`, `steps_taken`, oracle NE
 /// `oracle_distance_to_goal`, `ndtw`, `sdtw`).
-pub(crate) fn metrics_dict<'py>(py: Python<'py>, m: &EpisodeMetrics) -> PyResult<Bound<'py, PyDict>> {
+pub(crate) fn metrics_dict<'py>(
+    py: Python<'py>,
+    m: &EpisodeMetrics,
+) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("distance_to_goal", m.distance_to_goal)?;
     d.set_item("success", m.success)?;
@@ -119,8 +122,8 @@ fn score_trajectories(
     out: Option<PathBuf>,
 ) -> PyResult<String> {
     let cfg = score_config(distance, dtw, aggregate, threshold, missing)?;
-    let traj: Trajectories = serde_json::from_str(trajectories_json)
-        .map_err(|e| err(format!("trajectories: {e}")))?;
+    let traj: Trajectories =
+        serde_json::from_str(trajectories_json).map_err(|e| err(format!("trajectories: {e}")))?;
     let (e, g) = read_inputs(&episodes, &gt)?;
     let report = py
         .allow_threads(|| adanav_eval::score(&e, &g, &traj, &cfg))
@@ -133,7 +136,11 @@ pub(crate) fn record_trajectories(records: &[EpisodeRecord]) -> Trajectories {
     records
         .iter()
         .map(|r| {
-            let mut t = vec![TrajectoryEntry::new(r.start_position, r.start_heading, false)];
+            let mut t = vec![TrajectoryEntry::new(
+                r.start_position,
+                r.start_heading,
+                false,
+            )];
             t.extend(
                 r.steps
                     .iter()
@@ -160,7 +167,8 @@ fn score_records(
     let have: std::collections::HashSet<&str> =
         recs.iter().map(|r| r.episode_id.as_str()).collect();
     // Like `adanav eval`: the episodes with a record (a --limit run scores its selection).
-    e.episodes.retain(|ep| have.contains(ep.episode_id.0.as_str()));
+    e.episodes
+        .retain(|ep| have.contains(ep.episode_id.0.as_str()));
     let traj = record_trajectories(&recs);
     let report = py
         .allow_threads(|| adanav_eval::score(&e, &g, &traj, &ScoreConfig::default()))

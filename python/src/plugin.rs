@@ -14,9 +14,9 @@ use std::time::Instant;
 
 use adanav::{
     action_entropy, ActOutput, ActRequest, CoreError, EntropyBound, EntropyHistory, EnvSource,
-    EpisodeStart, FeatureDims, HistoryConfig, ModeSet, NavEnv, NavModel, PriorConfig,
-    ReasonOutput, ReasonRequest, TokenDistributions, TrainConfig, TrainOptions, TriggerConfig,
-    TriggerKind, UarBlock, UarInput,
+    EpisodeStart, FeatureDims, HistoryConfig, ModeSet, NavEnv, NavModel, PriorConfig, ReasonOutput,
+    ReasonRequest, TokenDistributions, TrainConfig, TrainOptions, TriggerConfig, TriggerKind,
+    UarBlock, UarInput,
 };
 use adanav_model::eval::{run_eval_in, EvalOptions, EvalSummary};
 use adanav_model::features::{instr_features, obs_features};
@@ -32,9 +32,9 @@ use crate::err;
 use crate::sim::{frame_array, sim_config};
 
 /// The first Python exception raised by a callback of the running loop.
-type Stash = Rc<RefCell<Option<PyErr>>>;
+pub(crate) type Stash = Rc<RefCell<Option<PyErr>>>;
 
-fn keep(stash: &Stash, e: PyErr) -> String {
+pub(crate) fn keep(stash: &Stash, e: PyErr) -> String {
     let msg = e.to_string();
     let mut s = stash.borrow_mut();
     if s.is_none() {
@@ -44,7 +44,7 @@ fn keep(stash: &Stash, e: PyErr) -> String {
 }
 
 /// The Rust error of a failed loop, or the Python exception that caused it.
-fn raise(stash: &Stash, e: impl std::fmt::Display) -> PyErr {
+pub(crate) fn raise(stash: &Stash, e: impl std::fmt::Display) -> PyErr {
     match stash.borrow_mut().take() {
         Some(py_err) => py_err,
         None => err(e),
@@ -79,7 +79,11 @@ type ActTuple = (
     Option<Py<PyAny>>,
 );
 
-fn distributions(kind: &str, d: Vec<Vec<f32>>, vocab_size: usize) -> Result<TokenDistributions, String> {
+fn distributions(
+    kind: &str,
+    d: Vec<Vec<f32>>,
+    vocab_size: usize,
+) -> Result<TokenDistributions, String> {
     match kind {
         "logprobs" => {
             if vocab_size == 0 {
@@ -92,7 +96,9 @@ fn distributions(kind: &str, d: Vec<Vec<f32>>, vocab_size: usize) -> Result<Toke
         }
         "probs" => Ok(TokenDistributions::FullProbs(d)),
         "logits" => Ok(TokenDistributions::FullLogits(d)),
-        other => Err(format!("distribution kind {other:?}: use logprobs, probs or logits")),
+        other => Err(format!(
+            "distribution kind {other:?}: use logprobs, probs or logits"
+        )),
     }
 }
 
@@ -107,7 +113,7 @@ pub struct PyModel {
 }
 
 impl PyModel {
-    fn new(py: Python<'_>, obj: Py<PyAny>, stash: Stash) -> PyResult<PyModel> {
+    pub(crate) fn new(py: Python<'_>, obj: Py<PyAny>, stash: Stash) -> PyResult<PyModel> {
         let (o, i): (usize, usize) = obj.bind(py).call_method0("feature_dims")?.extract()?;
         Ok(PyModel {
             obj,
@@ -122,7 +128,12 @@ impl PyModel {
         self.slots.get(slot).map(|s| s.0.as_str()).unwrap_or("")
     }
 
-    fn act_one(&self, py: Python<'_>, slot: usize, obs: &Py<PyAny>) -> Result<ActOutput, CoreError> {
+    fn act_one(
+        &self,
+        py: Python<'_>,
+        slot: usize,
+        obs: &Py<PyAny>,
+    ) -> Result<ActOutput, CoreError> {
         let id = self.episode(slot);
         let t0 = Instant::now();
         let out = self
@@ -142,9 +153,8 @@ impl PyModel {
             Some(ids) => ids
                 .iter()
                 .map(|&a| {
-                    Action::from_id(a).ok_or_else(|| {
-                        bad(format!("action id {a}: must be 0 (STOP), 1, 2 or 3"))
-                    })
+                    Action::from_id(a)
+                        .ok_or_else(|| bad(format!("action id {a}: must be 0 (STOP), 1, 2 or 3")))
                 })
                 .collect::<Result<Vec<_>, _>>()?,
             None => parse_action(&text, &self.parser).actions,
@@ -158,11 +168,15 @@ impl PyModel {
                     bad("no obs_features and no RGB frame (obs['rgb']) to compute them from".into())
                 })?;
                 let a: PyReadonlyArray3<'_, u8> = rgb.bind(py).extract().map_err(|e| {
-                    bad(format!("obs['rgb'] must be a uint8 (height, width, 3) array: {e}"))
+                    bad(format!(
+                        "obs['rgb'] must be a uint8 (height, width, 3) array: {e}"
+                    ))
                 })?;
                 let shape = a.shape();
                 if shape[2] != 3 {
-                    return Err(bad(format!("obs['rgb'] has shape {shape:?}, want (h, w, 3)")));
+                    return Err(bad(format!(
+                        "obs['rgb'] has shape {shape:?}, want (h, w, 3)"
+                    )));
                 }
                 let (h, w) = (shape[0] as u32, shape[1] as u32);
                 match a.as_slice() {
@@ -173,7 +187,11 @@ impl PyModel {
         };
         let instr_features = match instr_f {
             Some(f) => f,
-            None => self.slots.get(slot).map(|s| s.1.clone()).unwrap_or_default(),
+            None => self
+                .slots
+                .get(slot)
+                .map(|s| s.1.clone())
+                .unwrap_or_default(),
         };
         for (what, got, want) in [
             ("obs_features", obs_features.len(), self.dims.obs),
@@ -212,10 +230,7 @@ impl NavModel for PyModel {
         Python::with_gil(|py| {
             self.obj
                 .bind(py)
-                .call_method1(
-                    "begin",
-                    (slot, &e.episode_id, &e.instruction, e.seed),
-                )
+                .call_method1("begin", (slot, &e.episode_id, &e.instruction, e.seed))
                 .map(|_| ())
                 .map_err(|x| model_err(&self.stash, "begin", &e.episode_id, x))
         })
@@ -281,7 +296,10 @@ pub struct PySimEnv(SimEnv);
 fn sim_obs(frame: adanav_model::RgbFrame, instruction: &str) -> adanav::Result<Py<PyAny>> {
     Python::with_gil(|py| {
         let d = PyDict::new(py);
-        d.set_item("rgb", frame_array(py, frame.rgb, frame.width, frame.height)?)?;
+        d.set_item(
+            "rgb",
+            frame_array(py, frame.rgb, frame.width, frame.height)?,
+        )?;
         d.set_item("instruction", instruction)?;
         Ok(d.into_any().unbind())
     })
@@ -334,7 +352,7 @@ impl NavEnv for PySimEnv {
 }
 
 /// [`PySimEnv`]s over an episodes file.
-pub struct PySimSource(SimEnvSource);
+pub struct PySimSource(pub(crate) SimEnvSource);
 
 impl EnvSource for PySimSource {
     type Env = PySimEnv;
@@ -389,7 +407,10 @@ impl NavEnv for PyUserEnv {
         })
         .map_err(|e| env_err(&self.stash, &self.episode_id, e))?;
         self.distance = d;
-        self.pose = Pose { position: p, heading: h };
+        self.pose = Pose {
+            position: p,
+            heading: h,
+        };
         self.steps = 0;
         self.stopped = false;
         Ok(obs)
@@ -406,7 +427,10 @@ impl NavEnv for PyUserEnv {
         self.steps += 1;
         self.stopped |= action == Action::Stop;
         self.distance = d;
-        self.pose = Pose { position: p, heading: h };
+        self.pose = Pose {
+            position: p,
+            heading: h,
+        };
         let over = done || self.stopped || self.steps as usize >= self.max_steps;
         Ok((obs, over))
     }
@@ -430,10 +454,10 @@ impl NavEnv for PyUserEnv {
 
 /// Python envs made by a factory, one per episode of the file.
 pub struct PyUserSource {
-    episodes: Vec<Episode>,
-    factory: Py<PyAny>,
-    max_steps: usize,
-    stash: Stash,
+    pub(crate) episodes: Vec<Episode>,
+    pub(crate) factory: Py<PyAny>,
+    pub(crate) max_steps: usize,
+    pub(crate) stash: Stash,
 }
 
 impl EnvSource for PyUserSource {
@@ -452,13 +476,8 @@ impl EnvSource for PyUserSource {
             episode_id: id.clone(),
             problem: e.to_string(),
         })?;
-        let obj = Python::with_gil(|py| {
-            self.factory
-                .bind(py)
-                .call1((json,))
-                .map(|o| o.unbind())
-        })
-        .map_err(|e| env_err(&self.stash, id, e))?;
+        let obj = Python::with_gil(|py| self.factory.bind(py).call1((json,)).map(|o| o.unbind()))
+            .map_err(|e| env_err(&self.stash, id, e))?;
         Ok(PyUserEnv {
             obj,
             episode_id: id.clone(),
@@ -466,7 +485,10 @@ impl EnvSource for PyUserSource {
             instruction: ep.instruction.instruction_text.clone(),
             max_steps: self.max_steps,
             distance: f64::INFINITY,
-            pose: Pose { position: ep.start_position, heading: 0.0 },
+            pose: Pose {
+                position: ep.start_position,
+                heading: 0.0,
+            },
             steps: 0,
             stopped: false,
             stash: self.stash.clone(),
@@ -549,14 +571,19 @@ fn evaluate_plugin(
         }),
         Some(factory) => {
             let st = stash.clone();
-            run_eval_in(&mut model, &opts, progress, move |eps, cfg: SimEnvConfig| {
-                Ok(PyUserSource {
-                    episodes: eps,
-                    factory,
-                    max_steps: cfg.agent.max_steps,
-                    stash: st,
-                })
-            })
+            run_eval_in(
+                &mut model,
+                &opts,
+                progress,
+                move |eps, cfg: SimEnvConfig| {
+                    Ok(PyUserSource {
+                        episodes: eps,
+                        factory,
+                        max_steps: cfg.agent.max_steps,
+                        stash: st,
+                    })
+                },
+            )
         }
     }
     .map_err(|e| raise(&stash, e))?;
@@ -587,8 +614,8 @@ fn train_plugin(
 ) -> PyResult<String> {
     let stash: Stash = Rc::default();
     let mut model = PyModel::new(py, model, stash.clone())?;
-    let mut cfg: TrainConfig = serde_json::from_str(config_json)
-        .map_err(|e| err(format!("train config: {e}")))?;
+    let mut cfg: TrainConfig =
+        serde_json::from_str(config_json).map_err(|e| err(format!("train config: {e}")))?;
     if let Some(t) = tau0 {
         cfg.prior.tau0 = t;
     }
@@ -745,7 +772,9 @@ impl Trigger {
         instruction_feature: Option<Vec<f32>>,
     ) -> PyResult<(Option<String>, Option<Vec<f64>>)> {
         if !entropy.is_finite() || entropy < 0.0 {
-            return Err(err(format!("entropy {entropy}: must be a finite value >= 0 (nats)")));
+            return Err(err(format!(
+                "entropy {entropy}: must be a finite value >= 0 (nats)"
+            )));
         }
         self.hist.push(entropy);
         let pi_sel = match (&self.uar, self.trigger.needs_uar()) {

@@ -92,8 +92,8 @@ pub(crate) fn resolve(
     }
     match (kind, calibration) {
         (TriggerKind::PriorOnly, Some(p)) => {
-            let cal = Calibration::load(p)
-                .map_err(|e| err(format!("reading {}: {e}", p.display())))?;
+            let cal =
+                Calibration::load(p).map_err(|e| err(format!("reading {}: {e}", p.display())))?;
             let policy = LearnedPolicy {
                 kind,
                 uar: None,

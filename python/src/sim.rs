@@ -102,9 +102,9 @@ impl Simulator {
         let cfg = sim_config(width, height, hfov_deg, max_steps)?;
         let source = SimEnvSource::from_file(&episodes, cfg).map_err(err)?;
         let gt = match gt {
-            Some(p) => Some(
-                adanav_sim::read_gt(&p).map_err(|e| err(format!("{}: {e}", p.display())))?,
-            ),
+            Some(p) => {
+                Some(adanav_sim::read_gt(&p).map_err(|e| err(format!("{}: {e}", p.display())))?)
+            }
             None => None,
         };
         Ok(Simulator {
@@ -257,6 +257,7 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
 /// `adanav generate`: an R2R-CE + RxR-CE dataset under `out` (small sizes for tests and
 /// examples); returns the number of episodes per split as a dict.
 #[pyfunction]
+#[allow(clippy::too_many_arguments)]
 #[pyo3(signature = (out, train=3000, val_seen=1000, val_unseen=1000, train_houses=None, val_unseen_houses=None, seed=0))]
 fn generate_dataset(
     py: Python<'_>,
@@ -275,7 +276,11 @@ fn generate_dataset(
         train_episodes: train,
         val_seen_episodes: val_seen,
         val_unseen_episodes: val_unseen,
-        train_houses: train_houses.unwrap_or(if train + val_seen > 0 { d.train_houses } else { 0 }),
+        train_houses: train_houses.unwrap_or(if train + val_seen > 0 {
+            d.train_houses
+        } else {
+            0
+        }),
         val_unseen_houses: val_unseen_houses.unwrap_or(d.val_unseen_houses),
         ..d
     };

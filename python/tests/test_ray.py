@@ -104,3 +104,46 @@ def test_a_python_model_on_actors(cluster, val, tmp_path):
     assert s["episodes"] == 8
     ref = adanav_ray.read_records(single / "records.jsonl")
     assert same(adanav_ray.read_records(tmp_path / "ray" / "records.jsonl"), ref)
+
+
+def test_training_rollouts_on_actors_equal_one_process(cluster, train_split, tmp_path):
+    cfg = {"iterations": 2, "episodes_per_iteration": 2, "group_size": 2, "checkpoint_every": 1}
+    single = adanav.train(ToyModel(), train_split, tmp_path / "single", config=cfg, tau0=0.6,
+                          resolution=32)
+    dist = adanav_ray.train(train_split, tmp_path / "ray", workers=2, config=cfg, tau0=0.6,
+                            model_factory=ToyModel, resolution=32)
+    assert dist["iterations_done"] == 2
+    strip = lambda logs: [{k: v for k, v in l.items() if k != "wall_ms"} for l in logs]  # noqa
+    assert strip(dist["logs"]) == strip(single["logs"])
+    meta = json.loads((tmp_path / "single" / "checkpoint.json").read_text())
+    uar = meta["uar_file"]
+    assert (tmp_path / "ray" / uar).read_bytes() == (tmp_path / "single" / uar).read_bytes()
+
+
+class DiesOnce(ToyModel):
+    """The toy model, whose worker process dies at its first act while `marker` is absent."""
+
+    def __init__(self, marker):
+        super().__init__()
+        self.marker = marker
+
+    def act(self, slot, obs):
+        if not os.path.exists(self.marker):
+            open(self.marker, "w").close()
+            os._exit(1)
+        return super().act(slot, obs)
+
+
+def test_a_dead_training_worker_is_replaced(cluster, train_split, tmp_path):
+    import functools
+    import sys
+    # The actors cannot import this test module: ship its classes by value.
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    cfg = {"iterations": 1, "episodes_per_iteration": 2, "group_size": 2}
+    single = adanav.train(ToyModel(), train_split, tmp_path / "single", config=cfg, tau0=0.6,
+                          resolution=32)
+    factory = functools.partial(DiesOnce, str(tmp_path / "died"))
+    dist = adanav_ray.train(train_split, tmp_path / "ray", workers=2, config=cfg, tau0=0.6,
+                            model_factory=factory, resolution=32)
+    assert dist["restarts"] == 1
+    assert [l["pg_loss"] for l in dist["logs"]] == [l["pg_loss"] for l in single["logs"]]

@@ -27,6 +27,7 @@ use adanav_eval::{EpisodeRecord, StepRecord};
 use adanav_sim::Action;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
 use crate::config::{AgentConfig, PriorConfig};
 use crate::entropy::{action_entropy, ActionEntropy};
@@ -65,7 +66,7 @@ fn splitmix64(mut x: u64) -> u64 {
 }
 
 /// One lambda-based decision as training needs it (inputs, prior, lambda, chosen index).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DecisionSample {
     /// Entropy-history features.
     pub history: Vec<f32>,
@@ -84,7 +85,7 @@ pub struct DecisionSample {
 }
 
 /// Core-side data of one model decision.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StepDecision {
     /// Index of the env step (in `record.steps`) where the decision happened.
     pub env_step: usize,
@@ -99,7 +100,7 @@ pub struct StepDecision {
 }
 
 /// Everything one rollout produced.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Rollout {
     /// The episode record (eval's type).
     pub record: EpisodeRecord,

@@ -43,7 +43,9 @@ pub mod train;
 pub mod trigger;
 pub mod uar;
 
-pub use agent::{decision_rng, rollout_seed, Agent, DecisionSample, Rollout, StepDecision, StreamStats};
+pub use agent::{
+    decision_rng, rollout_seed, Agent, DecisionSample, Rollout, StepDecision, StreamStats,
+};
 pub use calibrate::{calibrate_tau0, Calibration};
 pub use config::{
     AgentConfig, CalibrationConfig, CalibrationStatistic, CostReference, LengthBasis,
@@ -59,6 +61,6 @@ pub use model::{
     ActOutput, ActRequest, EpisodeStart, FeatureDims, NavModel, ReasonOutput, ReasonRequest,
 };
 pub use reward::{RewardStep, RolloutOutcome};
-pub use train::{train, IterationLog, TrainOptions, TrainOutcome};
+pub use train::{train, train_with, training_agent, IterationLog, TrainOptions, TrainOutcome};
 pub use trigger::{Decision, Trigger};
 pub use uar::{UarBlock, UarDims, UarInput};

@@ -106,13 +106,56 @@ where
     S: EnvSource,
     S::Env: crate::env::NavEnv<Obs = M::Obs>,
 {
+    let dims = model.feature_dims();
+    train_with(dims, episodes.len(), cfg, opts, |agent, jobs| {
+        let envs = jobs
+            .iter()
+            .map(|&(index, rollout)| Ok((episodes.make(index)?, rollout)))
+            .collect::<Result<Vec<_>>>()?;
+        agent.run_batch(model, envs)
+    })
+}
+
+/// The agent of a training rollout at `lambda` (modes sampled from p_final), as every
+/// rollout of [`train`] uses it; public so that rollouts run elsewhere (other processes,
+/// [`train_with`]) are the same.
+pub fn training_agent<'a>(
+    cfg: &TrainConfig,
+    modes: &'a ModeSet,
+    uar: &'a UarBlock,
+    lambda: f64,
+) -> Agent<'a> {
+    Agent {
+        modes,
+        uar: Some(uar),
+        trigger: Trigger::training(cfg.trigger, lambda),
+        prior: cfg.prior,
+        cfg: cfg.agent,
+        success_distance: cfg.reward.success_distance,
+        seed: cfg.seed,
+    }
+}
+
+/// [`train`] with the rollouts of each iteration done by `rollout(agent, jobs)`: `jobs`
+/// are (episode index in 0..`num_episodes`, rollout index) pairs, G consecutive ones per
+/// episode, and the rollouts must come back in that order. `agent` is the iteration's
+/// [`training_agent`]; a distributed caller ships its UAR weights and lambda to workers
+/// that rebuild it, run their share with `Agent::run_batch` and return the rollouts. Every
+/// rollout's randomness comes from its own seed, so the trained block does not depend on
+/// how the jobs were split.
+pub fn train_with(
+    feature_dims: crate::model::FeatureDims,
+    num_episodes: usize,
+    cfg: &TrainConfig,
+    opts: TrainOptions<'_>,
+    mut rollout: impl FnMut(&Agent<'_>, &[(usize, u64)]) -> Result<Vec<Rollout>>,
+) -> Result<TrainOutcome> {
     // ==== setup: modes, UAR block, optimizer (or the checkpoint's) ====
     cfg.validate()?;
-    if episodes.is_empty() {
+    if num_episodes == 0 {
         return Err(CoreError::config("train.episodes", "no training episodes"));
     }
     let modes = ModeSet::from_kind(&cfg.modes)?;
-    let feature_dims = model.feature_dims();
     let dims = UarDims {
         history: EntropyHistory::feature_len(modes.num_outputs()),
         obs: feature_dims.obs,
@@ -160,27 +203,28 @@ where
         let t0 = Instant::now();
         // ==== ALGO: lambda of this iteration (Eq. 9 schedule) ====
         let lambda = lambda_at(&cfg.schedule, iteration, cfg.iterations);
-        let trigger = Trigger::training(cfg.trigger, lambda);
-        let agent = Agent {
-            modes: &modes,
-            uar: Some(&uar),
-            trigger,
-            prior: cfg.prior,
-            cfg: cfg.agent,
-            success_distance: cfg.reward.success_distance,
-            seed: cfg.seed,
-        };
+        let agent = training_agent(cfg, &modes, &uar, lambda);
 
         // ==== ROLLOUT: G rollouts per episode, all in one lock-step batch ====
-        let mut envs = Vec::with_capacity(cfg.episodes_per_iteration * group);
+        let mut jobs = Vec::with_capacity(cfg.episodes_per_iteration * group);
         for e in 0..cfg.episodes_per_iteration {
             let visit = iteration * cfg.episodes_per_iteration + e;
-            let index = episode_at(visit, episodes.len(), cfg.seed);
+            let index = episode_at(visit, num_episodes, cfg.seed);
             for g in 0..group {
-                envs.push((episodes.make(index)?, (visit * group + g) as u64));
+                jobs.push((index, (visit * group + g) as u64));
             }
         }
-        let rollouts: Vec<Rollout> = agent.run_batch(model, envs)?;
+        let rollouts: Vec<Rollout> = rollout(&agent, &jobs)?;
+        if rollouts.len() != jobs.len() {
+            return Err(CoreError::config(
+                "train.rollouts",
+                format!(
+                    "{} rollouts came back for {} jobs",
+                    rollouts.len(),
+                    jobs.len()
+                ),
+            ));
+        }
 
         // ==== RETURNS (Eq. 10-12) and GROUP ADVANTAGES, one group per episode ====
         let mut batch_returns = Vec::with_capacity(rollouts.len());
