@@ -252,15 +252,27 @@ def train(model, episodes, out, config=None, tau0=None, env_factory=None, resume
     if config is None:
         config = {}
     elif not isinstance(config, dict):
-        import tomllib
-        with open(config, "rb") as f:
-            config = tomllib.load(f)
+        config = read_toml(config)
     w, h = _resolution(resolution)
     text = _native.train_plugin(
         _ModelAdapter(model), os.fspath(episodes), os.fspath(out), json.dumps(config),
         tau0, _factory(env_factory), resume, max_iterations_this_call, w, h, hfov_deg,
         max_steps)
     return json.loads(text)
+
+
+def read_toml(path):
+    """A TOML config as a dict (tomllib, Python >= 3.11; else the tomli package)."""
+    try:
+        import tomllib
+    except ImportError:
+        try:
+            import tomli as tomllib
+        except ImportError:
+            raise ImportError(f"reading {path} needs Python >= 3.11 or `pip install tomli`; "
+                              "or pass the config as a dict") from None
+    with open(path, "rb") as f:
+        return tomllib.load(f)
 
 
 def evaluate_embedded(episodes, out, checkpoint=None, gt=None, reasoning="none", uar=None,

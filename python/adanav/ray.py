@@ -313,9 +313,8 @@ def train(episodes, out, workers=2, config=None, tau0=None, model_factory=None,
     if config is None:
         config = {}
     elif not isinstance(config, dict):
-        import tomllib
-        with open(config, "rb") as f:
-            config = tomllib.load(f)
+        from .plugin import read_toml
+        config = read_toml(config)
     config = json.loads(json.dumps(config))
     if tau0 is not None:
         config.setdefault("prior", {})["tau0"] = float(tau0)

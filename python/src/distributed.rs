@@ -59,6 +59,7 @@ fn uar_from_bytes(bytes: &[u8], dims: UarDims) -> PyResult<UarBlock> {
 /// job order). Returns `{"iterations_done", "logs"}` as JSON text.
 #[pyfunction]
 #[pyo3(signature = (feature_dims, num_episodes, out, config_json, rollout_fn, resume=false, max_iterations_this_call=None))]
+#[allow(clippy::too_many_arguments)]
 fn train_distributed(
     py: Python<'_>,
     feature_dims: (usize, usize),

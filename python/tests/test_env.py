@@ -176,3 +176,12 @@ def test_vector_env(data):
         obs, r, term, trunc, infos = envs.step(np.array([1, 2, 3]))
     assert obs["rgb"].shape == (3, 32, 32, 3) and r.shape == (3,)
     envs.close()
+
+
+def test_rxr_files(data):
+    env = gymnasium.make("adanav/VLNCE-v0", data=data, split="val_unseen", dataset="rxr",
+                         resolution=32)
+    obs, info = env.reset(seed=0)
+    assert obs in env.observation_space and obs["instruction"]
+    with pytest.raises(ValueError, match="rxr"):
+        gymnasium.make("adanav/VLNCE-v0", data=data, dataset="cvdn")
