@@ -72,6 +72,14 @@ def without_timings(record):
     return r
 
 
+def _threads_env(num_cpus):
+    """An actor's threads match its CPUs: the embedded model runs slots on
+    ADANAV_SLOT_THREADS threads (default: every core of the machine, which N actors on one
+    machine would oversubscribe N times)."""
+    n = str(max(1, int(num_cpus)))
+    return {"env_vars": {"ADANAV_SLOT_THREADS": n, "RAYON_NUM_THREADS": n}}
+
+
 def _episode_ids(episodes):
     return _native.Simulator(os.fspath(episodes), 8, 8).episode_ids()
 
@@ -134,7 +142,8 @@ class Evaluation:
                          calibration=None if calibration is None else os.fspath(calibration),
                          modes=modes, batch=batch, seed=seed, resolution=resolution,
                          max_steps=max_steps, model_id=model_id)
-        self._actor_cls = ray.remote(num_cpus=num_cpus_per_worker)(_Worker)
+        self._actor_cls = ray.remote(num_cpus=num_cpus_per_worker,
+                                     runtime_env=_threads_env(num_cpus_per_worker))(_Worker)
         self.limit = limit
         self.plan = self._plan(workers * shards_per_worker, resume)
         self.actors = {}
@@ -324,7 +333,8 @@ def train(episodes, out, workers=2, config=None, tau0=None, model_factory=None,
                 model_factory=model_factory, env_factory=env_factory,
                 checkpoint=None if checkpoint is None else os.fspath(checkpoint),
                 resolution=_resolution(resolution), hfov_deg=hfov_deg, max_steps=max_steps)
-    cls = ray.remote(num_cpus=num_cpus_per_worker)(_RolloutWorker)
+    cls = ray.remote(num_cpus=num_cpus_per_worker,
+                     runtime_env=_threads_env(num_cpus_per_worker))(_RolloutWorker)
     actors = [cls.remote(spec) for _ in range(workers)]
     state = {"restarts": 0}
 

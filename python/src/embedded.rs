@@ -71,6 +71,9 @@ fn default_checkpoint() -> PyResult<PathBuf> {
 }
 
 pub(crate) fn load(checkpoint: Option<PathBuf>) -> PyResult<EmbeddedModel> {
+    // As the CLI's main does: candle's kernels on one thread, parallelism from whole slots
+    // (`ADANAV_SLOT_THREADS`), which is faster on few cores (see the function).
+    adanav_model::embedded::configure_inference_threads();
     let dir = match checkpoint {
         Some(p) => p,
         None => default_checkpoint()?,
