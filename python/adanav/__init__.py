@@ -44,4 +44,5 @@ def generate_dataset(out, train=3000, val_seen=1000, val_unseen=1000, train_hous
 
 
 if "adanav/VLNCE-v0" not in _gym.registry:
-    _gym.register(id="adanav/VLNCE-v0", entry_point="adanav.gym:VLNCEEnv")
+    _gym.register(id="adanav/VLNCE-v0", entry_point="adanav.gym:VLNCEEnv",
+                  vector_entry_point="adanav.gym:VLNCEVectorEnv")

@@ -138,3 +138,96 @@ class VLNCEEnv(gym.Env):
         if self.render_mode == "rgb_array":
             return self._frame
         return None
+
+
+class VLNCEVectorEnv(gym.vector.VectorEnv):
+    """N episodes stepped together in Rust (one call steps and renders every slot on a thread
+    pool and returns one (N, H, W, 3) array): ``gymnasium.make_vec("adanav/VLNCE-v0",
+    num_envs=N, ...)``. Autoreset is Gymnasium's next-step mode: the step after an episode
+    ends resets that slot (its action ignored, reward 0). ``infos`` hold arrays
+    ``distance_to_goal``, ``position``, ``heading``, ``episode_id``, and ``metrics`` (a dict
+    where ``_metrics`` is True: the episode ended at this step)."""
+
+    metadata = {"autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs=4, data="data/default", split="val_unseen", resolution=224,
+                 dataset="r2r", episodes=None, gt=None, max_steps=None, hfov_deg=None,
+                 threads=None, render_mode=None):
+        from ._native import BatchSimulator
+        if episodes is None:
+            episodes, found_gt = dataset_files(data, split, dataset)
+            gt = gt if gt is not None else found_gt
+        w, h = _resolution(resolution)
+        self.num_envs = int(num_envs)
+        self.sim = BatchSimulator(os.fspath(episodes), self.num_envs, w, h, hfov_deg, max_steps,
+                                  None if gt is None else os.fspath(gt), threads)
+        self.episode_ids = self.sim.episode_ids()
+        self._index = {e: i for i, e in enumerate(self.episode_ids)}
+        single = Simulator(os.fspath(episodes), 8, 8)
+        instructions = single.instructions()
+        chars = set(string.printable) | {c for t in instructions for c in t}
+        self.single_observation_space = spaces.Dict({
+            "rgb": spaces.Box(0, 255, shape=(h, w, 3), dtype=np.uint8),
+            "instruction": spaces.Text(max_length=max(1, max(len(t) for t in instructions)),
+                                       min_length=0, charset=frozenset(chars)),
+        })
+        self._instructions = dict(zip(self.episode_ids, instructions))
+        self.single_action_space = spaces.Discrete(4)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space,
+                                                              self.num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self.render_mode = render_mode
+        self._needs_reset = np.ones(self.num_envs, dtype=bool)
+        self._distance = np.zeros(self.num_envs)
+        self._ids = [""] * self.num_envs
+
+    def _pick(self):
+        return int(self.np_random.integers(len(self.episode_ids)))
+
+    def _obs(self, frames):
+        return {"rgb": frames, "instruction": tuple(self._instructions[e] for e in self._ids)}
+
+    def _infos(self, ended):
+        states = self.sim.states()
+        infos = {
+            "episode_id": np.array(self._ids, dtype=object),
+            "position": np.array([s[0] for s in states], dtype=np.float64),
+            "heading": np.array([s[1] for s in states], dtype=np.float64),
+            "distance_to_goal": np.array([s[2] for s in states], dtype=np.float64),
+        }
+        if ended.any():
+            infos["metrics"] = np.array([self.sim.metrics(i) if e else None
+                                         for i, e in enumerate(ended)], dtype=object)
+            infos["_metrics"] = ended.copy()
+        return infos, np.array([s[2] for s in states], dtype=np.float64)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        ids = (options or {}).get("episode_ids")
+        if ids is not None:
+            if len(ids) != self.num_envs:
+                raise ValueError(f"episode_ids: {len(ids)} ids for {self.num_envs} envs")
+            missing = [e for e in ids if str(e) not in self._index]
+            if missing:
+                raise KeyError(f"episode_ids {missing} are not in this split")
+            resets = [self._index[str(e)] for e in ids]
+        else:
+            resets = [self._pick() for _ in range(self.num_envs)]
+        frames, _, _, self._ids = self.sim.step([0] * self.num_envs, resets)
+        self._needs_reset[:] = False
+        infos, self._distance = self._infos(np.zeros(self.num_envs, dtype=bool))
+        return self._obs(frames), infos
+
+    def step(self, actions):
+        actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
+        resets = [self._pick() if r else -1 for r in self._needs_reset]
+        frames, stopped, capped, self._ids = self.sim.step(actions.tolist(), resets)
+        stopped = np.asarray(stopped) & ~self._needs_reset
+        capped = np.asarray(capped) & ~self._needs_reset
+        ended = stopped | capped
+        infos, distance = self._infos(ended)
+        rewards = np.where(self._needs_reset | ~np.isfinite(distance) | ~np.isfinite(
+            self._distance), 0.0, self._distance - distance)
+        self._distance = distance
+        self._needs_reset = ended
+        return self._obs(frames), rewards, stopped, capped, infos

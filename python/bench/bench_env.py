@@ -123,6 +123,9 @@ def main():
             lambda: gymnasium.make_vec("adanav/VLNCE-v0", num_envs=a.vector,
                                        vectorization_mode="sync", resolution=size, **kw),
             a.steps, vector=True)
+        r[f"native_vector_{a.vector}"] = env_steps_per_s(
+            lambda: gymnasium.make_vec("adanav/VLNCE-v0", num_envs=a.vector, resolution=size,
+                                       **kw), a.steps, vector=True)
         r["python_async_vector_2"] = env_steps_per_s(
             lambda: gymnasium.make_vec("adanav/VLNCE-v0", num_envs=2,
                                        vectorization_mode="async", resolution=size, **kw),

@@ -7,7 +7,7 @@
 use std::path::PathBuf;
 
 use adanav::{EnvSource, NavEnv};
-use adanav_eval::{EpisodeMeasures, GoalDistance, MeasureConfig};
+use adanav_eval::{EpisodeMeasures, EpisodeMetrics, GoalDistance, MeasureConfig};
 use adanav_model::sim_env::{SimEnv, SimEnvConfig, SimEnvSource};
 use adanav_sim::render::Camera;
 use adanav_sim::{Action, GtFile};
@@ -72,7 +72,6 @@ pub struct Simulator {
     env: Option<SimEnv>,
     /// Positions since reset (entry 0 the reset position) and whether STOP was called.
     positions: Vec<[f64; 3]>,
-    success_distance: f64,
     cfg: SimEnvConfig,
 }
 
@@ -113,7 +112,6 @@ impl Simulator {
             gt,
             env: None,
             positions: Vec::new(),
-            success_distance: MeasureConfig::default().success_distance,
             cfg,
         })
     }
@@ -211,27 +209,7 @@ impl Simulator {
     /// TL, steps, oracle NE, and with a gt file nDTW and SDTW), as `adanav score` computes
     /// them.
     fn metrics<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let env = self.env()?;
-        let id = env.episode_id();
-        let reference: Vec<[f64; 3]> = match &self.gt {
-            Some(gt) => gt
-                .get(id)
-                .ok_or_else(|| err(format!("episode {id}: not in the gt file")))?
-                .locations
-                .clone(),
-            None => Vec::new(),
-        };
-        let goal = Goal(env.task());
-        let cfg = MeasureConfig {
-            success_distance: self.success_distance,
-            ..MeasureConfig::default()
-        };
-        let mut m = EpisodeMeasures::reset(&goal, &reference, cfg, self.positions[0]);
-        let n = self.positions.len();
-        for (i, p) in self.positions.iter().enumerate().skip(1) {
-            m.step(*p, env.stop_called() && i + 1 == n);
-        }
-        let v = m.metrics();
+        let v = episode_metrics(self.env()?, &self.positions, self.gt.as_ref())?;
         let d = crate::metrics::metrics_dict(py, &v)?;
         if self.gt.is_none() {
             d.del_item("ndtw")?;
@@ -251,6 +229,7 @@ impl Simulator {
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(generate_dataset, m)?)?;
+    m.add_class::<BatchSimulator>()?;
     m.add_class::<Simulator>()
 }
 
@@ -288,4 +267,233 @@ fn generate_dataset(
         .allow_threads(|| adanav_sim::dataset::generate_dataset(&cfg, &out, &|_| {}))
         .map_err(|e| err(format!("{}: {e}", out.display())))?;
     Ok(format!("{summary:?}"))
+}
+
+/// N simulator episodes stepped together (the native vector env): one call steps every
+/// slot on a thread pool of its own and returns one (N, H, W, 3) frame array.
+#[pyclass(module = "adanav._native")]
+pub struct BatchSimulator {
+    source: SimEnvSource,
+    gt: Option<GtFile>,
+    envs: Vec<Option<SimEnv>>,
+    positions: Vec<Vec<[f64; 3]>>,
+    cfg: SimEnvConfig,
+    pool: rayon::ThreadPool,
+}
+
+/// What one slot did in a batch step.
+struct SlotStep {
+    frame: Vec<u8>,
+    stopped: bool,
+    capped: bool,
+}
+
+impl BatchSimulator {
+    fn metrics_of(&self, slot: usize) -> PyResult<EpisodeMetrics> {
+        let env = self.envs[slot]
+            .as_ref()
+            .ok_or_else(|| err(format!("slot {slot}: no episode")))?;
+        episode_metrics(env, &self.positions[slot], self.gt.as_ref())
+    }
+}
+
+/// The VLN-CE metrics of `env`'s episode over `positions` (entry 0 the reset position).
+fn episode_metrics(
+    env: &SimEnv,
+    positions: &[[f64; 3]],
+    gt: Option<&GtFile>,
+) -> PyResult<EpisodeMetrics> {
+    let id = env.episode_id();
+    let reference: Vec<[f64; 3]> = match gt {
+        Some(gt) => gt
+            .get(id)
+            .ok_or_else(|| err(format!("episode {id}: not in the gt file")))?
+            .locations
+            .clone(),
+        None => Vec::new(),
+    };
+    let goal = Goal(env.task());
+    let mut m = EpisodeMeasures::reset(&goal, &reference, MeasureConfig::default(), positions[0]);
+    let n = positions.len();
+    for (i, p) in positions.iter().enumerate().skip(1) {
+        m.step(*p, env.stop_called() && i + 1 == n);
+    }
+    Ok(m.metrics())
+}
+
+#[pymethods]
+impl BatchSimulator {
+    /// `num_envs` slots over the episodes of `episodes`; `threads` for the pool (default:
+    /// the machine's cores).
+    #[new]
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (episodes, num_envs, width=224, height=224, hfov_deg=None, max_steps=None, gt=None, threads=None))]
+    fn new(
+        episodes: PathBuf,
+        num_envs: usize,
+        width: u32,
+        height: u32,
+        hfov_deg: Option<f64>,
+        max_steps: Option<usize>,
+        gt: Option<PathBuf>,
+        threads: Option<usize>,
+    ) -> PyResult<Self> {
+        if num_envs == 0 {
+            return Err(err("num_envs: must be at least 1"));
+        }
+        let cfg = sim_config(width, height, hfov_deg, max_steps)?;
+        let source = SimEnvSource::from_file(&episodes, cfg).map_err(err)?;
+        let gt = match gt {
+            Some(p) => {
+                Some(adanav_sim::read_gt(&p).map_err(|e| err(format!("{}: {e}", p.display())))?)
+            }
+            None => None,
+        };
+        let n = threads
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+            .clamp(1, num_envs);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .map_err(err)?;
+        Ok(BatchSimulator {
+            source,
+            gt,
+            envs: (0..num_envs).map(|_| None).collect(),
+            positions: vec![Vec::new(); num_envs],
+            cfg,
+            pool,
+        })
+    }
+
+    /// One step of every slot: `resets[i]` >= 0 starts episode `resets[i]` in slot i
+    /// (its action is ignored), else slot i executes `actions[i]`. Returns (frames (N, H,
+    /// W, 3) uint8, stopped, capped, episode ids); a slot whose episode is over must be
+    /// reset before it steps again.
+    fn step(
+        &mut self,
+        py: Python<'_>,
+        actions: Vec<i64>,
+        resets: Vec<i64>,
+    ) -> PyResult<(Py<PyAny>, Vec<bool>, Vec<bool>, Vec<String>)> {
+        let n = self.envs.len();
+        if actions.len() != n || resets.len() != n {
+            return Err(err(format!(
+                "actions / resets: {} / {} values for {n} envs",
+                actions.len(),
+                resets.len()
+            )));
+        }
+        // Envs are made here, serially (they share the source's caches); steps and renders
+        // run in parallel.
+        for (i, &r) in resets.iter().enumerate() {
+            if r >= 0 {
+                self.envs[i] = Some(self.source.make(r as usize).map_err(err)?);
+            } else {
+                let a = actions[i];
+                if u8::try_from(a).ok().and_then(Action::from_id).is_none() {
+                    return Err(err(format!("actions[{i}] = {a}: must be 0, 1, 2 or 3")));
+                }
+                match &self.envs[i] {
+                    None => return Err(err(format!("env {i}: reset it first"))),
+                    Some(e)
+                        if e.stop_called()
+                            || e.steps_taken() as usize >= self.cfg.agent.max_steps =>
+                    {
+                        return Err(err(format!("env {i}: its episode is over, reset it")))
+                    }
+                    Some(_) => {}
+                }
+            }
+        }
+        let max_steps = self.cfg.agent.max_steps;
+        let envs = &mut self.envs;
+        let out: Vec<adanav::Result<SlotStep>> = py.allow_threads(|| {
+            use rayon::prelude::*;
+            self.pool.install(|| {
+                envs.par_iter_mut()
+                    .zip(actions.par_iter().zip(resets.par_iter()))
+                    .map(|(env, (&a, &r))| {
+                        let env = env.as_mut().ok_or_else(|| {
+                            adanav::CoreError::config("env", "slot without an episode")
+                        })?;
+                        let frame = if r >= 0 {
+                            env.reset()?
+                        } else {
+                            let action = Action::from_id(a as u8).unwrap_or(Action::Stop);
+                            env.step(action)?.0
+                        };
+                        let stopped = env.stop_called();
+                        Ok(SlotStep {
+                            frame: frame.rgb,
+                            stopped,
+                            capped: !stopped && env.steps_taken() as usize >= max_steps,
+                        })
+                    })
+                    .collect()
+            })
+        });
+        let (w, h) = (
+            self.cfg.camera.width as usize,
+            self.cfg.camera.height as usize,
+        );
+        let mut frames = Vec::with_capacity(n * w * h * 3);
+        let (mut stopped, mut capped, mut ids) = (Vec::new(), Vec::new(), Vec::new());
+        for (i, s) in out.into_iter().enumerate() {
+            let s = s.map_err(err)?;
+            frames.extend_from_slice(&s.frame);
+            stopped.push(s.stopped);
+            capped.push(s.capped);
+            let env = self.envs[i]
+                .as_ref()
+                .ok_or_else(|| err("slot without an episode"))?;
+            if resets[i] >= 0 {
+                self.positions[i].clear();
+            }
+            self.positions[i].push(env.pose().position);
+            ids.push(env.episode_id().to_string());
+        }
+        let arr = PyArray1::from_vec(py, frames)
+            .reshape([n, h, w, 3])?
+            .into_any()
+            .unbind();
+        Ok((arr, stopped, capped, ids))
+    }
+
+    /// Per slot: (position, heading, geodesic distance to the goal).
+    fn states(&self) -> PyResult<Vec<([f64; 3], f64, f64)>> {
+        self.envs
+            .iter()
+            .enumerate()
+            .map(|(i, e)| {
+                let e = e
+                    .as_ref()
+                    .ok_or_else(|| err(format!("env {i}: reset it first")))?;
+                let p = e.pose();
+                Ok((p.position, p.heading, e.distance_to_goal()))
+            })
+            .collect()
+    }
+
+    /// The metrics of slot `slot`'s episode so far (at its end: the episode's).
+    fn metrics<'py>(&self, py: Python<'py>, slot: usize) -> PyResult<Bound<'py, PyDict>> {
+        if slot >= self.envs.len() {
+            return Err(err(format!("slot {slot}: there are {}", self.envs.len())));
+        }
+        let d = crate::metrics::metrics_dict(py, &self.metrics_of(slot)?)?;
+        if self.gt.is_none() {
+            d.del_item("ndtw")?;
+            d.del_item("sdtw")?;
+        }
+        Ok(d)
+    }
+
+    /// Episode ids in file order.
+    fn episode_ids(&self) -> Vec<String> {
+        self.source
+            .episodes()
+            .iter()
+            .map(|e| e.episode_id.0.clone())
+            .collect()
+    }
 }

@@ -185,3 +185,33 @@ def test_rxr_files(data):
     assert obs in env.observation_space and obs["instruction"]
     with pytest.raises(ValueError, match="rxr"):
         gymnasium.make("adanav/VLNCE-v0", data=data, dataset="cvdn")
+
+
+def test_native_vector_env_equals_single_envs(data):
+    envs = gymnasium.make_vec("adanav/VLNCE-v0", num_envs=3, data=data, split="val_unseen",
+                              resolution=32, max_steps=6)
+    assert type(envs).__name__ == "VLNCEVectorEnv"
+    ids = envs.unwrapped.episode_ids[:3]
+    obs, infos = envs.reset(options={"episode_ids": ids})
+    assert obs["rgb"].shape == (3, 32, 32, 3) and obs in envs.observation_space
+    single = [make(data, resolution=32, max_steps=6) for _ in ids]
+    first = [e.reset(options={"episode_id": i})[0] for e, i in zip(single, ids)]
+    assert all(np.array_equal(obs["rgb"][k], first[k]["rgb"]) for k in range(3))
+    # Slot 0 stops at step 2; the others run to the cap (6); next step resets (NEXT_STEP).
+    plan = [[1, 2, 3], [0, 1, 1], [1, 1, 1], [2, 2, 2], [3, 3, 3], [1, 1, 1], [1, 1, 1]]
+    for t, acts in enumerate(plan):
+        obs, r, term, trunc, infos = envs.step(np.array(acts))
+        for k in range(3):
+            if (t, k) in ((2, 0), (6, 1), (6, 2)):
+                # The autoreset step: a new episode, no reward, not done.
+                assert not term[k] and not trunc[k] and r[k] == 0.0
+                continue
+            if k == 0 and t > 2:
+                continue
+            o, rr, te, tru, info = single[k].step(acts[k])
+            assert np.array_equal(obs["rgb"][k], o["rgb"]), (t, k)
+            assert (term[k], trunc[k]) == (te, tru) and r[k] == pytest.approx(rr)
+            assert infos["distance_to_goal"][k] == info["distance_to_goal"]
+            if te or tru:
+                assert infos["_metrics"][k] and infos["metrics"][k] == info["metrics"]
+    envs.close()
