@@ -281,6 +281,9 @@ pub struct BatchSimulator {
     pool: rayon::ThreadPool,
 }
 
+/// (frames (N, H, W, 3), stopped, capped, episode ids) of a batch step.
+type BatchStep = (Py<PyAny>, Vec<bool>, Vec<bool>, Vec<String>);
+
 /// What one slot did in a batch step.
 struct SlotStep {
     frame: Vec<u8>,
@@ -370,12 +373,7 @@ impl BatchSimulator {
     /// (its action is ignored), else slot i executes `actions[i]`. Returns (frames (N, H,
     /// W, 3) uint8, stopped, capped, episode ids); a slot whose episode is over must be
     /// reset before it steps again.
-    fn step(
-        &mut self,
-        py: Python<'_>,
-        actions: Vec<i64>,
-        resets: Vec<i64>,
-    ) -> PyResult<(Py<PyAny>, Vec<bool>, Vec<bool>, Vec<String>)> {
+    fn step(&mut self, py: Python<'_>, actions: Vec<i64>, resets: Vec<i64>) -> PyResult<BatchStep> {
         let n = self.envs.len();
         if actions.len() != n || resets.len() != n {
             return Err(err(format!(
