@@ -76,25 +76,31 @@ def miniworld(size, steps):
         return f"{type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''}"
 
 
-def ray_eval(episodes, limit, batch):
+def ray_eval(episodes, limit, batch, repeats):
+    """Single process, Ray with 1 and 2 workers, interleaved `repeats` times (medians), so
+    that load from other jobs hits the three alike."""
     import ray
     from adanav import ray as adanav_ray
-    out = {}
+    times = {"single_process_s": [], "ray_1_workers_s": [], "ray_2_workers_s": []}
     d = tempfile.mkdtemp()
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        t0 = time.perf_counter()
-        adanav.evaluate_embedded(episodes, os.path.join(d, "single"), limit=limit, batch=batch)
-        out["single_process_s"] = time.perf_counter() - t0
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-        for w in (1, 2):
+        for rep in range(repeats):
             t0 = time.perf_counter()
-            s = adanav_ray.evaluate(episodes, os.path.join(d, f"ray{w}"), workers=w,
-                                    shards_per_worker=2, batch=batch, limit=limit)
-            out[f"ray_{w}_workers_s"] = time.perf_counter() - t0
-            assert s["episodes"] == limit
-        ray.shutdown()
+            adanav.evaluate_embedded(episodes, os.path.join(d, f"single{rep}"), limit=limit,
+                                     batch=batch)
+            times["single_process_s"].append(time.perf_counter() - t0)
+            for w in (1, 2):
+                t0 = time.perf_counter()
+                s = adanav_ray.evaluate(episodes, os.path.join(d, f"ray{w}-{rep}"), workers=w,
+                                        shards_per_worker=2, batch=batch, limit=limit)
+                times[f"ray_{w}_workers_s"].append(time.perf_counter() - t0)
+                assert s["episodes"] == limit
     finally:
+        ray.shutdown()
         shutil.rmtree(d, ignore_errors=True)
+    out = {k: float(np.median(v)) for k, v in times.items()}
+    out["all_runs_s"] = times
     out["episodes"] = limit
     out["speedup_2_vs_1"] = out["ray_1_workers_s"] / out["ray_2_workers_s"]
     out["overhead_per_episode_ms_1_worker"] = 1e3 * (
@@ -109,13 +115,15 @@ def main():
     p.add_argument("--vector", type=int, default=4)
     p.add_argument("--ray-episodes", type=int, default=64)
     p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--skip-env", action="store_true")
     p.add_argument("--adanav", default="target/release/adanav")
     p.add_argument("--json")
     p.add_argument("--skip-ray", action="store_true")
     a = p.parse_args()
     res = {"load_average_before": os.getloadavg()}
     kw = dict(data=a.data, split="val_unseen")
-    for size in (128, 224):
+    for size in (() if a.skip_env else (128, 224)):
         r = {}
         r["python_1_env"] = env_steps_per_s(
             lambda: gymnasium.make("adanav/VLNCE-v0", resolution=size, **kw), a.steps)
@@ -137,7 +145,7 @@ def main():
         print(size, json.dumps(r), flush=True)
     if not a.skip_ray:
         episodes = os.path.join(a.data, "r2r", "val_unseen", "val_unseen.json.gz")
-        res["ray"] = ray_eval(episodes, a.ray_episodes, a.batch)
+        res["ray"] = ray_eval(episodes, a.ray_episodes, a.batch, a.repeats)
         print("ray", json.dumps(res["ray"]), flush=True)
     res["load_average_after"] = os.getloadavg()
     if a.json:
