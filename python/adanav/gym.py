@@ -163,8 +163,8 @@ class VLNCEVectorEnv(gym.vector.VectorEnv):
                                   None if gt is None else os.fspath(gt), threads)
         self.episode_ids = self.sim.episode_ids()
         self._index = {e: i for i, e in enumerate(self.episode_ids)}
-        single = Simulator(os.fspath(episodes), 8, 8)
-        instructions = single.instructions()
+        from ._native import episode_list
+        instructions = [t for _, t in episode_list(os.fspath(episodes))]
         chars = set(string.printable) | {c for t in instructions for c in t}
         self.single_observation_space = spaces.Dict({
             "rgb": spaces.Box(0, 255, shape=(h, w, 3), dtype=np.uint8),

@@ -23,8 +23,6 @@ import numpy as np
 
 from . import _native
 
-_OPTS = ("distance", "dtw", "aggregate", "threshold", "missing")
-
 
 _NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
 
@@ -105,9 +103,8 @@ def episode_metrics(positions, stop, reference, goals, threshold=3.0, dtw="fast"
     """One episode's metrics: ``positions`` (T, 3) with entry 0 the reset position, whether
     the last step was STOP, the gt ``reference`` path (K, 3) for nDTW and the ``goals``
     (G, 3) (straight-line distance to the nearest)."""
-    as3 = lambda name, a: _rows(name, a)  # noqa: E731
-    return _native.episode_metrics(as3("positions", positions), bool(stop),
-                                   as3("reference", reference), as3("goals", goals),
+    return _native.episode_metrics(_rows("positions", positions), bool(stop),
+                                   _rows("reference", reference), _rows("goals", goals),
                                    float(threshold), dtw)
 
 

@@ -38,9 +38,7 @@ reports them. Without an env factory the embedded simulator runs, with observati
 from __future__ import annotations
 
 import json
-import math
 import os
-
 
 import numpy as np
 

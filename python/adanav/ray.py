@@ -81,7 +81,7 @@ def _threads_env(num_cpus):
 
 
 def _episode_ids(episodes):
-    return _native.Simulator(os.fspath(episodes), 8, 8).episode_ids()
+    return [e for e, _ in _native.episode_list(os.fspath(episodes))]
 
 
 class _Worker:

@@ -237,7 +237,21 @@ fn count_episodes(episodes: PathBuf) -> PyResult<usize> {
         .len())
 }
 
+/// (episode id, instruction) of every episode of an episodes file, in file order, read
+/// without building scenes.
+#[pyfunction]
+fn episode_list(episodes: PathBuf) -> PyResult<Vec<(String, String)>> {
+    let p: &Path = &episodes;
+    Ok(adanav_sim::read_episodes(p)
+        .map_err(|e| err(format!("{}: {e}", p.display())))?
+        .episodes
+        .into_iter()
+        .map(|e| (e.episode_id.0, e.instruction.instruction_text))
+        .collect())
+}
+
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(episode_list, m)?)?;
     m.add_function(wrap_pyfunction!(train_distributed, m)?)?;
     m.add_function(wrap_pyfunction!(train_rollouts, m)?)?;
     m.add_function(wrap_pyfunction!(embedded_feature_dims, m)?)?;

@@ -70,7 +70,7 @@ pub struct Simulator {
     episodes_path: PathBuf,
     gt: Option<GtFile>,
     env: Option<SimEnv>,
-    /// Positions since reset (entry 0 the reset position) and whether STOP was called.
+    /// Positions since reset (entry 0 the reset position).
     positions: Vec<[f64; 3]>,
     cfg: SimEnvConfig,
 }
