@@ -33,9 +33,11 @@ def test_observations_actions_and_info(data):
     assert isinstance(obs["instruction"], str) and obs["instruction"]
     assert set(info) >= {"episode_id", "position", "heading", "distance_to_goal"}
     assert "metrics" not in info
+    before = info["distance_to_goal"]
     obs, reward, terminated, truncated, info = env.step(1)
     assert not terminated and not truncated
-    assert reward == pytest.approx(env.unwrapped._distance * 0 + reward)
+    # The reward is the progress toward the goal (geodesic).
+    assert reward == pytest.approx(before - info["distance_to_goal"])
     obs, reward, terminated, truncated, info = env.step(0)
     assert terminated and not truncated  # STOP terminates
     m = info["metrics"]
