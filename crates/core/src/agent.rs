@@ -27,6 +27,7 @@ use adanav_eval::{EpisodeRecord, StepRecord};
 use adanav_sim::Action;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
 use crate::config::{AgentConfig, PriorConfig};
 use crate::entropy::{action_entropy, ActionEntropy};
@@ -50,6 +51,13 @@ pub fn rollout_seed(root: u64, episode_id: &str, rollout_index: u64) -> u64 {
     splitmix64(splitmix64(root ^ splitmix64(h)) ^ rollout_index.wrapping_mul(0x9e37_79b9_7f4a_7c15))
 }
 
+/// The trigger's random stream of the rollout with seed `rollout_seed` (heuristic mode
+/// picks, random triggers, sampled selection): public so that a step-by-step trigger outside
+/// the loop draws the same decisions.
+pub fn decision_rng(rollout_seed: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(splitmix64(rollout_seed ^ 0xa6e7_0000_0000_0001))
+}
+
 fn splitmix64(mut x: u64) -> u64 {
     x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
     x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
@@ -58,7 +66,7 @@ fn splitmix64(mut x: u64) -> u64 {
 }
 
 /// One lambda-based decision as training needs it (inputs, prior, lambda, chosen index).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DecisionSample {
     /// Entropy-history features.
     pub history: Vec<f32>,
@@ -77,7 +85,7 @@ pub struct DecisionSample {
 }
 
 /// Core-side data of one model decision.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StepDecision {
     /// Index of the env step (in `record.steps`) where the decision happened.
     pub env_step: usize,
@@ -92,7 +100,7 @@ pub struct StepDecision {
 }
 
 /// Everything one rollout produced.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Rollout {
     /// The episode record (eval's type).
     pub record: EpisodeRecord,
@@ -363,7 +371,7 @@ impl Agent<'_> {
             env,
             obs,
             rollout,
-            rng: ChaCha8Rng::seed_from_u64(splitmix64(seed ^ 0xa6e7_0000_0000_0001)),
+            rng: decision_rng(seed),
             hist: EntropyHistory::new(self.cfg.history, self.modes.num_outputs()),
             queue: VecDeque::new(),
             pending: None,
