@@ -78,6 +78,8 @@ pub struct MainRun {
     pub tau0: f64,
     /// How the UAR blocks were obtained (for the caption).
     pub training: String,
+    /// Where tau0 came from when the blocks are the committed ones.
+    pub committed_calibration: Option<String>,
     /// The main training run directory.
     pub train_dir: PathBuf,
 }
@@ -186,7 +188,26 @@ pub fn run_main(study: &mut Study) -> anyhow::Result<MainRun> {
             100.0 * study.cfg.train_rxr_share
         ),
     };
+    let committed_calibration = match &study.cfg.uar {
+        Some(dir) => {
+            let path = dir.join(crate::study::PROVENANCE_FILE);
+            let prov: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(&path)
+                    .with_context(|| format!("reading {}", path.display()))?,
+            )
+            .with_context(|| format!("parsing {}", path.display()))?;
+            let n = prov["study_config"]["calibration_episodes"]
+                .as_u64()
+                .unwrap_or(0);
+            Some(format!(
+                "the committed blocks' calibration on {n} val_seen episodes, {}",
+                path.display()
+            ))
+        }
+        None => None,
+    };
     Ok(MainRun {
+        committed_calibration,
         variants: v,
         prior: meta.config.prior,
         tau0: meta.config.prior.tau0,
@@ -306,16 +327,21 @@ pub fn write_main_report(study: &mut Study, main: &MainRun) -> anyhow::Result<()
         title: "Main comparison on val_unseen (Table 5): base, always, fixed interval, random, w/o RL, w/o HP, AdaNav".into(),
         caption: format!(
             "{n} val_unseen episodes per variant (R2R-style), embedded base model `{}`; tau0 = {:.4} nats \
-             (percentile {} of per-episode maxima of {} over {} val_seen episodes without reasoning; \
-             the prior's argmax reasons where H_score exceeds {:.4}); {}.",
+             ({}; the prior's argmax reasons where H_score exceeds {:.4}); {}.",
             study.cfg.checkpoint.display(),
             main.tau0,
-            study.cfg.calibration_percentile,
-            match study.cfg.calibration_statistic {
-                CalibrationStatistic::HScore => "H_score (running mean entropy)",
-                CalibrationStatistic::StepEntropy => "step entropy",
+            match &main.committed_calibration {
+                Some(note) => note.clone(),
+                None => format!(
+                    "percentile {} of per-episode maxima of {} over {} val_seen episodes without reasoning",
+                    study.cfg.calibration_percentile,
+                    match study.cfg.calibration_statistic {
+                        CalibrationStatistic::HScore => "H_score (running mean entropy)",
+                        CalibrationStatistic::StepEntropy => "step entropy",
+                    },
+                    study.cfg.calibration_episodes
+                ),
             },
-            study.cfg.calibration_episodes,
             main.prior.reasoning_threshold(),
             main.training,
         ),
