@@ -58,6 +58,59 @@ const EMBEDDED: &[(&str, Files)] = &[
     ),
 ];
 
+/// The committed UAR blocks of `adanav demo` ([`crate::study::COMMITTED_UAR`]), compiled in
+/// like the checkpoints (80 KB); each arm's `checkpoint.json` after its files, and the
+/// provenance last.
+const EMBEDDED_UAR: (&str, Files) = (
+    crate::study::COMMITTED_UAR,
+    &[
+        (
+            "main/uar-000050.safetensors",
+            include_bytes!("../../../models/uar-phase10/main/uar-000050.safetensors"),
+        ),
+        (
+            "main/optim-000050.safetensors",
+            include_bytes!("../../../models/uar-phase10/main/optim-000050.safetensors"),
+        ),
+        (
+            "main/train_log.jsonl",
+            include_bytes!("../../../models/uar-phase10/main/train_log.jsonl"),
+        ),
+        (
+            "main/config.json",
+            include_bytes!("../../../models/uar-phase10/main/config.json"),
+        ),
+        (
+            "main/checkpoint.json",
+            include_bytes!("../../../models/uar-phase10/main/checkpoint.json"),
+        ),
+        (
+            "rl_only/uar-000050.safetensors",
+            include_bytes!("../../../models/uar-phase10/rl_only/uar-000050.safetensors"),
+        ),
+        (
+            "rl_only/optim-000050.safetensors",
+            include_bytes!("../../../models/uar-phase10/rl_only/optim-000050.safetensors"),
+        ),
+        (
+            "rl_only/train_log.jsonl",
+            include_bytes!("../../../models/uar-phase10/rl_only/train_log.jsonl"),
+        ),
+        (
+            "rl_only/config.json",
+            include_bytes!("../../../models/uar-phase10/rl_only/config.json"),
+        ),
+        (
+            "rl_only/checkpoint.json",
+            include_bytes!("../../../models/uar-phase10/rl_only/checkpoint.json"),
+        ),
+        (
+            "provenance.json",
+            include_bytes!("../../../models/uar-phase10/provenance.json"),
+        ),
+    ],
+);
+
 /// Where the embedded copy is extracted.
 fn cache_root() -> PathBuf {
     let env = |k: &str| {
@@ -89,8 +142,11 @@ fn extracted(checkpoint: &str, files: Files) -> anyhow::Result<PathBuf> {
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| "checkpoint".into());
     let dir = cache_root().join(format!("{name}-{}", d.hex()));
-    if dir.join("config.json").is_file() {
-        return Ok(dir);
+    // The last file written marks a complete extraction.
+    if let Some((last, _)) = files.last() {
+        if dir.join(last).is_file() {
+            return Ok(dir);
+        }
     }
     for (file, bytes) in files {
         let path = dir.join(file);
@@ -107,10 +163,16 @@ fn extracted(checkpoint: &str, files: Files) -> anyhow::Result<PathBuf> {
 /// Where `checkpoint` is: as given when it exists or is not a committed checkpoint;
 /// otherwise that checkpoint from `$ADANAV_HOME` or the copy compiled into the binary.
 pub fn resolve(checkpoint: &Path) -> anyhow::Result<PathBuf> {
-    let Some((name, files)) = EMBEDDED
-        .iter()
-        .find(|(name, _)| checkpoint == Path::new(name))
-    else {
+    resolve_in(checkpoint, EMBEDDED)
+}
+
+/// [`resolve`] for the committed UAR blocks directory.
+pub fn resolve_uar(dir: &Path) -> anyhow::Result<PathBuf> {
+    resolve_in(dir, &[EMBEDDED_UAR])
+}
+
+fn resolve_in(checkpoint: &Path, known: &[(&str, Files)]) -> anyhow::Result<PathBuf> {
+    let Some((name, files)) = known.iter().find(|(name, _)| checkpoint == Path::new(name)) else {
         return Ok(checkpoint.to_path_buf());
     };
     if checkpoint.exists() {

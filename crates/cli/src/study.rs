@@ -567,6 +567,7 @@ impl Study {
         let Some(dir) = self.cfg.uar.clone() else {
             return self.train_arm(arm, cfg);
         };
+        let dir = crate::default_model::resolve_uar(&dir)?;
         let prov_path = dir.join(PROVENANCE_FILE);
         let text = std::fs::read_to_string(&prov_path).with_context(|| {
             format!(

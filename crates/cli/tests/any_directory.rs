@@ -120,3 +120,69 @@ fn the_default_checkpoint_loads_outside_the_repository() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("nowhere/ckpt"));
 }
+
+#[test]
+fn the_demo_evaluates_the_committed_uar_blocks_outside_the_repository() {
+    // A tiny dataset with the splits the demo reads (val_seen for tau0, val_unseen).
+    let data = tempfile::tempdir().unwrap();
+    let cfg = adanav_sim::dataset::DatasetConfig {
+        train_episodes: 1,
+        val_seen_episodes: 1,
+        val_unseen_episodes: 2,
+        train_houses: 1,
+        val_unseen_houses: 1,
+        ..adanav_sim::dataset::DatasetConfig::default()
+    };
+    adanav_sim::dataset::generate_dataset(&cfg, data.path(), &|_| {}).unwrap();
+    let elsewhere = tempfile::tempdir().unwrap();
+    let cache = tempfile::tempdir().unwrap();
+    let config = elsewhere.path().join("demo.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "data = {:?}\ncalibration_episodes = 1\neval_episodes = 2\nmax_steps = 30\ngif_max_frames = 4\n",
+            data.path().to_string_lossy()
+        ),
+    )
+    .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_adanav"))
+        .current_dir(elsewhere.path())
+        .env("ADANAV_CACHE", cache.path())
+        .env_remove("ADANAV_HOME")
+        .args(["demo", "--config", "demo.toml", "--out", "report"])
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(o.status.success(), "{text}");
+    // The blocks came from the binary (no training arm ran) and are the committed ones.
+    let report = elsewhere.path().join("report");
+    assert!(!report.join("train").exists(), "a UAR block was trained");
+    let uar = std::fs::read_dir(cache.path())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("uar-phase10-")
+        })
+        .expect("the committed UAR blocks were not extracted");
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/uar-phase10");
+    for f in [
+        "main/uar-000050.safetensors",
+        "rl_only/checkpoint.json",
+        "provenance.json",
+    ] {
+        assert_eq!(
+            std::fs::read(uar.join(f)).unwrap(),
+            std::fs::read(repo.join(f)).unwrap(),
+            "{f}"
+        );
+    }
+    let md = std::fs::read_to_string(report.join("results.md")).unwrap();
+    assert!(md.contains("the committed `models/uar-phase10`"), "{md}");
+}

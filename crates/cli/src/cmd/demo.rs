@@ -190,7 +190,7 @@ pub fn run_main(study: &mut Study) -> anyhow::Result<MainRun> {
     };
     let committed_calibration = match &study.cfg.uar {
         Some(dir) => {
-            let path = dir.join(crate::study::PROVENANCE_FILE);
+            let path = crate::default_model::resolve_uar(dir)?.join(crate::study::PROVENANCE_FILE);
             let prov: serde_json::Value = serde_json::from_str(
                 &std::fs::read_to_string(&path)
                     .with_context(|| format!("reading {}", path.display()))?,
