@@ -110,9 +110,11 @@ mod uar_source {
 pub struct AblateConfig {
     /// tau0 percentiles (Table 5b; default [80, 85, 90]).
     pub percentiles: Vec<f64>,
-    /// Mode spacings delta, nats (Table 5b; default [0.1, 0.2, 0.3]).
+    /// Mode spacings delta, in the prior's units (Table 5b; default [0.5, 1, 2] spreads;
+    /// the paper sweeps 0.1, 0.2, 0.3 nats).
     pub deltas: Vec<f64>,
-    /// Bump widths sigma, nats (Table 5c; default [0.05 .. 0.30]).
+    /// Bump widths sigma, in the prior's units (Table 5c; default [0.25 .. 2] spreads; the
+    /// paper sweeps 0.05 .. 0.30 nats).
     pub sigmas: Vec<f64>,
     /// Single-mode and generic-prompt variants (Table 8; default true).
     pub modes: bool,
@@ -132,8 +134,10 @@ impl Default for AblateConfig {
     fn default() -> Self {
         AblateConfig {
             percentiles: vec![80.0, 85.0, 90.0],
-            deltas: vec![0.1, 0.2, 0.3],
-            sigmas: vec![0.05, 0.10, 0.15, 0.20, 0.25, 0.30],
+            // In calibrated spreads, the default prior's units (half, once and twice the
+            // main delta of 1; sigma around its 0.75), as the paper sweeps around 0.2 / 0.15.
+            deltas: vec![0.5, 1.0, 2.0],
+            sigmas: vec![0.25, 0.5, 0.75, 1.0, 1.5, 2.0],
             modes: true,
             cross_dataset_episodes: 0,
             data_scales: vec![1.0 / 3.0, 2.0 / 3.0],
@@ -203,9 +207,18 @@ impl StudyOverrides {
         }
         if let Some(u) = self.prior_units {
             let tau0 = cfg.train.prior.tau0;
-            cfg.train.prior = match u {
-                crate::cmd::eval::PriorUnitsArg::Spread => PriorConfig::in_spreads(),
-                crate::cmd::eval::PriorUnitsArg::Nats => PriorConfig::default(),
+            // The sweeps of `ablate` follow the units (the paper's values in nats).
+            (cfg.train.prior, cfg.ablate.deltas, cfg.ablate.sigmas) = match u {
+                crate::cmd::eval::PriorUnitsArg::Spread => (
+                    PriorConfig::in_spreads(),
+                    AblateConfig::default().deltas,
+                    AblateConfig::default().sigmas,
+                ),
+                crate::cmd::eval::PriorUnitsArg::Nats => (
+                    PriorConfig::default(),
+                    vec![0.1, 0.2, 0.3],
+                    vec![0.05, 0.10, 0.15, 0.20, 0.25, 0.30],
+                ),
             };
             cfg.train.prior.tau0 = tau0;
             cfg.uar = None;

@@ -58,6 +58,18 @@ iterations = 2
 episodes_per_iteration = 1
 group_size = 2
 checkpoint_every = 1
+[train.prior]
+units = "spread"
+delta = 1.0
+sigma = 0.75
+[ablate]
+percentiles = [85.0]
+deltas = [1.0]
+sigmas = [0.75, 1.5]
+modes = false
+data_scales = [0.5]
+prior_units = true
+cross_dataset_episodes = 2
 "#;
 
 #[test]
@@ -207,4 +219,50 @@ fn demo_pipeline_writes_a_complete_report_and_resumes() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--resume"));
+
+    // ablate extends the same report: every table, each row paired against the base.
+    adanav(
+        &[
+            "ablate",
+            "--config",
+            "demo.toml",
+            "--out",
+            "report",
+            "--resume",
+            "--retrain",
+        ],
+        root,
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("results.json")).unwrap())
+            .unwrap();
+    let tables = json["tables"].as_array().unwrap();
+    for id in [
+        "main",
+        "tau_delta",
+        "sigma",
+        "prior_units",
+        "data_scale",
+        "cross_dataset",
+    ] {
+        let t = tables
+            .iter()
+            .find(|t| t["id"] == id)
+            .unwrap_or_else(|| panic!("no table {id}"));
+        assert!(
+            !t["paired"].as_array().unwrap().is_empty(),
+            "{id}: no paired rows"
+        );
+    }
+    let scale = tables.iter().find(|t| t["id"] == "data_scale").unwrap();
+    let names: Vec<&str> = scale["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["data_1", "data_2"]);
+    // sigma 0.75 spreads is the main run's: reused, not trained again.
+    assert!(!report.join("train/sigma0.75").exists());
+    assert!(report.join("train/sigma1.5").exists() && report.join("train/prior_nats").exists());
 }
