@@ -507,8 +507,13 @@ impl Study {
             None,
             ModeSetKind::All,
         )?;
-        let cal = calibrate_tau0(&records, percentile, self.cfg.calibration_statistic)
+        let mut cal = calibrate_tau0(&records, percentile, self.cfg.calibration_statistic)
             .context("calibrating tau0 on the base model's val_seen records")?;
+        cal.model = Some(
+            self.model
+                .identity()
+                .context("digesting the model's weights")?,
+        );
         let dir = self.dir.join("calibration");
         std::fs::create_dir_all(&dir)?;
         cal.save(&dir.join(format!("p{percentile}_{CALIBRATION_FILE}")))?;

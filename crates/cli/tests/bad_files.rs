@@ -1,6 +1,7 @@
 //! Bad files given to `adanav eval`: a truncated or corrupted safetensors file, a
 //! config.json of another architecture, a tokenizer.json that does not match the weights,
-//! an episodes file with a NaN or a missing field. Each is exit code 2 with an error that
+//! an episodes file with a NaN or a missing field, a calibration.json of another model (to
+//! eval and train). Each is exit code 2 with an error that
 //! names the file (and the field where there is one), and nothing in the output directory
 //! is overwritten.
 
@@ -127,4 +128,60 @@ fn bad_episode_files_are_named_errors() {
     std::fs::write(&p, v.to_string()).unwrap();
     let e = failing_eval(&repo_checkpoint(), &p, &out.path().join("b"));
     assert!(e.contains("missing.json") && e.contains("goals"), "{e}");
+}
+
+#[test]
+fn a_calibration_of_another_model_is_a_named_error() {
+    let (_d, eps) = episodes();
+    let dir = tempfile::tempdir().unwrap();
+    let cal = dir.path().join("calibration.json");
+    std::fs::write(
+        &cal,
+        r#"{"tau0": 0.5, "percentile": 85.0, "episodes": 10, "skipped": 0,
+            "interpolation": "linear", "statistic": "h_score", "spread": 0.03,
+            "model": {"kind": "embedded", "weights": "0123456789abcdef", "config": "0"}}"#,
+    )
+    .unwrap();
+    let run = |cmd: &[&str], out: &Path| {
+        std::fs::create_dir_all(out).unwrap();
+        let o = Command::new(BIN)
+            .args(cmd)
+            .arg("--calibration")
+            .arg(&cal)
+            .arg("--episodes")
+            .arg(&eps)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap();
+        let e = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert_eq!(o.status.code(), Some(2), "{cmd:?}: {e}");
+        assert!(
+            e.contains(&*cal.to_string_lossy()) && e.contains("field `model`"),
+            "{cmd:?}: {e}"
+        );
+        // Nothing but the directory lock.
+        let written: Vec<String> = std::fs::read_dir(out)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n != ".adanav.lock")
+            .collect();
+        assert!(written.is_empty(), "{cmd:?} wrote {written:?} into --out");
+    };
+    run(
+        &[
+            "eval",
+            "--model",
+            "embedded",
+            "--reasoning",
+            "prior",
+            "--limit",
+            "1",
+        ],
+        &dir.path().join("eval"),
+    );
+    run(
+        &["train", "--model", "embedded", "--iterations", "1"],
+        &dir.path().join("train"),
+    );
 }

@@ -48,6 +48,11 @@ pub struct Calibration {
     /// before it existed: recalibrate to use spread units).
     #[serde(default)]
     pub spread: f64,
+    /// Identity of the model whose records were calibrated (the `model` of their run's
+    /// run.json), when known: a threshold of one model means nothing for another's
+    /// entropies, so [`Calibration::check_model`] refuses the mix.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<serde_json::Value>,
 }
 
 fn step_entropy() -> CalibrationStatistic {
@@ -143,6 +148,7 @@ pub fn calibrate_tau0(
     let mean = maxima.iter().sum::<f64>() / n;
     let spread = (maxima.iter().map(|m| (m - mean).powi(2)).sum::<f64>() / n).sqrt();
     Ok(Calibration {
+        model: None,
         spread,
         tau0: percentile_linear(&maxima, percentile)?,
         percentile,
@@ -160,6 +166,23 @@ impl Calibration {
             tau0: self.tau0,
             spread: self.spread,
             ..prior
+        }
+    }
+
+    /// Checks that this calibration was made with `model` (an identity as in run.json);
+    /// a calibration that does not record its model passes. `path` names the file in the
+    /// error.
+    pub fn check_model(&self, model: &serde_json::Value, path: &Path) -> Result<()> {
+        match &self.model {
+            Some(m) if m != model => Err(CoreError::Calibration {
+                problem: format!(
+                    "{}: field `model` is {m}, but the model evaluated is {model}: tau0 of one \
+                     model's entropies means nothing for another's; calibrate on this model's \
+                     records (adanav eval --reasoning none, then adanav calibrate)",
+                    path.display()
+                ),
+            }),
+            _ => Ok(()),
         }
     }
 
@@ -260,5 +283,19 @@ mod tests {
         )
         .unwrap();
         assert_eq!(old.statistic, CalibrationStatistic::StepEntropy);
+        assert_eq!(old.model, None);
+    }
+
+    #[test]
+    fn a_calibration_of_another_model_is_refused() {
+        let mut c = calibrate_tau0(&[record(&[0.5])], 50.0, CalibrationStatistic::HScore).unwrap();
+        let p = Path::new("runs/base/calibration.json");
+        let a = serde_json::json!({"weights": "aaaa"});
+        let b = serde_json::json!({"weights": "bbbb"});
+        assert!(c.check_model(&a, p).is_ok(), "unrecorded model passes");
+        c.model = Some(a.clone());
+        assert!(c.check_model(&a, p).is_ok());
+        let e = c.check_model(&b, p).unwrap_err().to_string();
+        assert!(e.contains("runs/base/calibration.json") && e.contains("`model`"), "{e}");
     }
 }

@@ -68,8 +68,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     records.truncate(args.episodes);
-    let cal = calibrate_tau0(&records, args.percentile, args.statistic.into())
+    let mut cal = calibrate_tau0(&records, args.percentile, args.statistic.into())
         .with_context(|| format!("calibrating tau0 from {}", args.records.display()))?;
+    // The model of the run (its run.json beside the records), so that the calibration is
+    // not used with another model's entropies.
+    if let Some(run) = args.records.parent().map(|d| d.join("run.json")) {
+        if run.is_file() {
+            let text = std::fs::read_to_string(&run)
+                .with_context(|| format!("reading {}", run.display()))?;
+            let v: serde_json::Value = serde_json::from_str(&text)
+                .with_context(|| format!("parsing {}", run.display()))?;
+            cal.model = v.get("model").cloned();
+        }
+    }
     let path = args.out.join(CALIBRATION_FILE);
     cal.save(&path)
         .with_context(|| format!("writing {}", path.display()))?;

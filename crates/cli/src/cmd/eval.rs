@@ -218,6 +218,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         opts.sim = model.sim_config();
         opts.parse_fallback = ParserConfig::default().fallback.action();
         opts.model_id = model.identity().context("digesting the model's weights")?;
+        check_calibration(&args, &opts.model_id)?;
         let eval_context = || {
             format!(
                 "evaluating {} (rerun with --resume to continue)",
@@ -277,6 +278,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     opts.sim = sim_config(&cfg);
     opts.parse_fallback = cfg.parser.fallback.action();
     opts.model_id = cfg.identity();
+    check_calibration(&args, &opts.model_id)?;
     let mut model = OpenAiModel::new(cfg).context("setting up the OpenAI-compatible backend")?;
     let summary = run_eval(&mut model, &opts, |line| eprintln!("{line}")).with_context(|| {
         format!(
@@ -294,6 +296,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         summary.ran, summary.skipped, summary.parse_failures
     );
     print!("{}", t.table());
+    Ok(())
+}
+
+/// `--calibration` must come from the model evaluated (when the file records its model).
+fn check_calibration(args: &Args, model_id: &serde_json::Value) -> anyhow::Result<()> {
+    if let Some(p) = &args.calibration {
+        Calibration::load(p)
+            .with_context(|| format!("reading {}", p.display()))?
+            .check_model(model_id, p)?;
+    }
     Ok(())
 }
 

@@ -109,10 +109,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.out.display()
         );
     }
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
-    // Keep the calibration beside the trained block.
-    cal.save(&args.out.join(CALIBRATION_FILE))?;
+    // Checked against the model before anything is written; then kept beside the block.
+    let keep_calibration = |model_id: &serde_json::Value| -> anyhow::Result<()> {
+        cal.check_model(model_id, &args.calibration)?;
+        std::fs::create_dir_all(&args.out)
+            .with_context(|| format!("creating {}", args.out.display()))?;
+        cal.save(&args.out.join(CALIBRATION_FILE))?;
+        Ok(())
+    };
 
     match args.model {
         ModelArg::Embedded => {
@@ -125,6 +129,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 instruction_spans: args.pairing.instruction_spans(),
                 ..GenerationConfig::default()
             });
+            keep_calibration(&model.identity().context("digesting the model's weights")?)?;
             let source = SimEnvSource::from_file(&args.episodes, model.sim_config())
                 .with_context(|| format!("loading {}", args.episodes.display()))?;
             train_loop(&mut model, &source, &cfg, &args)
@@ -134,6 +139,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 bail!("--checkpoint needs --model embedded (the OpenAI backend's model is the server's)");
             }
             let ocfg = args.openai.resolve()?;
+            keep_calibration(&ocfg.identity())?;
             let source = SimEnvSource::from_file(&args.episodes, sim_config(&ocfg))
                 .with_context(|| format!("loading {}", args.episodes.display()))?;
             let mut model =
