@@ -149,15 +149,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             ),
             (ModeSetKind::Generic, "generic prompt"),
         ] {
+            let arm = format!("modes_{}", label.replace(' ', "_"));
             if kind == main_train.modes {
                 rows.push(as_main(
                     &ada_main,
-                    label,
+                    &arm,
                     format!("= the main AdaNav run ({label})"),
                 ));
                 continue;
             }
-            let arm = format!("modes_{}", label.replace(' ', "_"));
             let tcfg = TrainConfig {
                 modes: kind.clone(),
                 ..study.train_config(&cal)
