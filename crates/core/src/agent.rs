@@ -23,8 +23,8 @@
 use std::collections::VecDeque;
 use std::time::Instant;
 
-use adanav_eval::{EpisodeRecord, StepRecord};
-use adanav_sim::Action;
+use adanav_eval::{EpisodeRecord, ReasoningMode, StepRecord};
+use adanav_sim::{Action, Pose};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -125,14 +125,72 @@ pub struct Agent<'a> {
     pub seed: u64,
 }
 
-struct ModelInfo {
-    entropy: ActionEntropy,
-    mode_index: usize,
-    reasoning_tokens: u32,
-    reasoning_text: Option<String>,
-    action_tokens: u32,
-    action_text: String,
-    model_ms: f64,
+/// One model decision as the env step that executes its first primitive records it: the
+/// draft's action entropy (the value the trigger decided on), the chosen mode, the
+/// reasoning text, the chosen action text and its primitives. A server hands it to the robot
+/// with that primitive; [`push_step`] writes it into a record.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelCall {
+    /// Entropy of the draft action.
+    pub entropy: ActionEntropy,
+    /// The reasoning mode, when the step reasoned.
+    pub mode: Option<ReasoningMode>,
+    /// Tokens of the reasoning text.
+    pub reasoning_tokens: u32,
+    /// The reasoning text, when the step reasoned.
+    pub reasoning_text: Option<String>,
+    /// Tokens of the action calls (draft and, after reasoning, the final one).
+    pub action_tokens: u32,
+    /// The chosen action text.
+    pub action_text: String,
+    /// The primitives the decision queued, in execution order.
+    pub primitives: Vec<Action>,
+    /// Whether the action text parsed to nothing and the fallback primitive was queued.
+    pub fallback: bool,
+    /// Model time of the decision, milliseconds.
+    pub model_ms: f64,
+}
+
+/// Appends the step record of one executed primitive (`call`: the decision whose first
+/// primitive it is) to `record`, with the episode totals. The one place a record is
+/// written from a decision, for the in-process loop and for robots driven over a server.
+pub fn push_step(
+    record: &mut EpisodeRecord,
+    action: Action,
+    call: Option<&ModelCall>,
+    pose: Pose,
+    distance: f64,
+) {
+    let mut step = StepRecord {
+        position: pose.position,
+        heading: pose.heading,
+        stop: action == Action::Stop,
+        action: Some(action.id()),
+        distance_to_goal: Some(distance),
+        ..StepRecord::default()
+    };
+    if let Some(info) = call {
+        step.entropy = Some(info.entropy.value);
+        if !info.entropy.exact {
+            step.entropy_upper = Some(info.entropy.upper);
+            step.missing_mass = Some(info.entropy.max_missing_mass);
+        }
+        step.mode = info.mode;
+        step.reasoning_tokens = info.reasoning_tokens;
+        step.reasoning_text = info.reasoning_text.clone();
+        step.action_tokens = info.action_tokens;
+        step.action_text = Some(info.action_text.clone());
+        step.model_ms = info.model_ms;
+        if let Some(m) = step.mode {
+            *record.reasoning_calls.entry(m).or_insert(0) += 1;
+        }
+        if info.fallback {
+            record.parse_failures += 1;
+        }
+        record.reasoning_tokens += info.reasoning_tokens as u64;
+        record.action_tokens += info.action_tokens as u64;
+    }
+    record.steps.push(step);
 }
 
 fn check_len(call: &'static str, got: usize, want: usize) -> Result<()> {
@@ -172,12 +230,13 @@ impl StreamStats {
     }
 }
 
-/// One episode running in a slot of [`Agent::run_stream`].
-struct Running<E: NavEnv> {
-    /// Position of the episode in the input order.
-    input: usize,
-    env: E,
-    obs: E::Obs,
+/// The agent's state of one episode, whoever executes its primitives: the rollout so far,
+/// the entropy history, the trigger's random stream, the queue of primitives of the last
+/// action text and the decision the next executed primitive belongs to. [`Agent::run_stream`]
+/// pairs one with each env it drives; a navigation server keeps one per robot session and
+/// feeds it the frames the robot posts, so both run the same decision code.
+#[derive(Debug)]
+pub struct AgentEpisode {
     rollout: Rollout,
     /// The agent's own random stream, distinct from the seed the model samples with.
     rng: ChaCha8Rng,
@@ -185,37 +244,115 @@ struct Running<E: NavEnv> {
     /// Primitives of the last action text still to execute.
     queue: VecDeque<Action>,
     /// The model call to write into the next env step's record.
-    pending: Option<ModelInfo>,
+    pending: Option<ModelCall>,
     decision_steps: u32,
     clock: Instant,
 }
 
-/// The running episode in slot `i` (the loop only indexes slots it found occupied).
-fn occupied<E: NavEnv>(slots: &mut [Option<Running<E>>], i: usize) -> Result<&mut Running<E>> {
-    slots
-        .get_mut(i)
-        .and_then(|s| s.as_mut())
-        .ok_or_else(|| CoreError::config("agent", format!("slot {i} holds no episode")))
+impl AgentEpisode {
+    /// Whether the next observation goes to the model for a decision (the queue of the last
+    /// action text is empty); otherwise it only enters the model's frame history
+    /// ([`NavModel::observe`]) and the next queued primitive is executed.
+    pub fn needs_decision(&self) -> bool {
+        self.queue.is_empty()
+    }
+
+    /// Primitives still queued.
+    pub fn queued(&self) -> usize {
+        self.queue.len()
+    }
+
+    /// Decision steps taken.
+    pub fn decision_steps(&self) -> u32 {
+        self.decision_steps
+    }
+
+    /// The rollout so far.
+    pub fn rollout(&self) -> &Rollout {
+        &self.rollout
+    }
+
+    /// The rollout, ending the episode.
+    pub fn into_rollout(self) -> Rollout {
+        self.rollout
+    }
+
+    /// The primitive to execute next and, on the first primitive of a decision, that
+    /// decision; `None` when nothing is queued (a decision is due).
+    pub fn next_primitive(&mut self) -> Option<(Action, Option<ModelCall>)> {
+        let action = self.queue.pop_front()?;
+        Some((action, self.pending.take()))
+    }
+
+    /// Records an executed primitive (what [`AgentEpisode::next_primitive`] returned) with
+    /// the agent's pose and goal distance after it.
+    pub fn record_step(
+        &mut self,
+        action: Action,
+        call: Option<&ModelCall>,
+        pose: Pose,
+        distance: f64,
+    ) {
+        push_step(&mut self.rollout.record, action, call, pose, distance);
+        self.rollout.outcome.steps.push(RewardStep {
+            distance_after: distance,
+            reasoning_tokens: call.map_or(0, |c| c.reasoning_tokens),
+        });
+    }
+
+    /// Ends the episode after its last recorded step: drops what is queued, sets the
+    /// outcome and the wall time.
+    pub fn finish(&mut self, success: bool) {
+        self.queue.clear();
+        self.pending = None;
+        self.rollout.outcome.success = success;
+        self.rollout.record.wall_ms = self.clock.elapsed().as_secs_f64() * 1e3;
+    }
 }
 
-/// `act` requests for the current observations of `slots` (all occupied), in that order.
-fn act_requests<'a, E: NavEnv>(
-    running: &'a [Option<Running<E>>],
-    slots: &[usize],
-) -> Vec<ActRequest<'a, E::Obs>> {
-    slots
+/// An episode due for a decision in [`Agent::decide`]: its model slot, its state and its
+/// current observation.
+#[derive(Debug)]
+pub struct Deciding<'a, O> {
+    /// The model slot.
+    pub slot: usize,
+    /// The episode's agent state (its queue must be empty).
+    pub episode: &'a mut AgentEpisode,
+    /// The current observation.
+    pub obs: &'a O,
+}
+
+/// One episode running in a slot of [`Agent::run_stream`].
+struct Running<E: NavEnv> {
+    /// Position of the episode in the input order.
+    input: usize,
+    env: E,
+    obs: E::Obs,
+    episode: AgentEpisode,
+}
+
+fn act_requests<'a, O>(items: &'a [Deciding<'_, O>], which: &[usize]) -> Vec<ActRequest<'a, O>> {
+    which
         .iter()
-        .filter_map(|&i| {
-            let r = running.get(i)?.as_ref()?;
-            Some(ActRequest {
-                slot: i,
-                obs: &r.obs,
-            })
+        .map(|&k| ActRequest {
+            slot: items[k].slot,
+            obs: items[k].obs,
         })
         .collect()
 }
 
 impl Agent<'_> {
+    /// Checks that the trigger has what it needs (a UAR block for the lambda-based ones).
+    pub fn check(&self) -> Result<()> {
+        if self.trigger.needs_uar() && self.uar.is_none() {
+            return Err(CoreError::config(
+                "trigger.kind",
+                "this trigger needs a UAR block (train one or load its weights)",
+            ));
+        }
+        Ok(())
+    }
+
     /// Runs one batch of episodes to the end; `envs[i]` is paired with its rollout index.
     pub fn run_batch<M, E>(&self, model: &mut M, envs: Vec<(E, u64)>) -> Result<Vec<Rollout>>
     where
@@ -272,12 +409,7 @@ impl Agent<'_> {
         M: NavModel,
         E: NavEnv<Obs = M::Obs>,
     {
-        if self.trigger.needs_uar() && self.uar.is_none() {
-            return Err(CoreError::config(
-                "trigger.kind",
-                "this trigger needs a UAR block (train one or load its weights)",
-            ));
-        }
+        self.check()?;
         if slots == 0 {
             return Err(CoreError::config("batch", "must be at least 1"));
         }
@@ -297,7 +429,20 @@ impl Agent<'_> {
             ..StreamStats::default()
         };
         while running.iter().any(|r| r.is_some()) {
-            self.decide(model, &mut running)?;
+            let mut due: Vec<Deciding<'_, E::Obs>> = running
+                .iter_mut()
+                .enumerate()
+                .filter_map(|(slot, r)| {
+                    let r = r.as_mut()?;
+                    r.episode.needs_decision().then_some(Deciding {
+                        slot,
+                        episode: &mut r.episode,
+                        obs: &r.obs,
+                    })
+                })
+                .collect();
+            self.decide(model, &mut due)?;
+            drop(due);
             stats.rounds += 1;
             stats.env_steps += running.iter().filter(|r| r.is_some()).count() as u64;
             let ended = self.step_envs(model, &mut running)?;
@@ -307,7 +452,7 @@ impl Agent<'_> {
             model.end(&ended)?;
             for slot in ended {
                 if let Some(r) = running[slot].take() {
-                    on_done(r.input, r.rollout)?;
+                    on_done(r.input, r.episode.into_rollout())?;
                 }
                 if let Some((input, env)) = feed.next() {
                     running[slot] = Some(self.start(model, slot, input, env?)?);
@@ -315,6 +460,44 @@ impl Agent<'_> {
             }
         }
         Ok(stats)
+    }
+
+    /// Starts an episode in `slot`: the model's context, the rollout's seed and an empty
+    /// record (`episode_id`, `scene_id`; the caller sets the start pose when it knows it).
+    pub fn begin_episode<M: NavModel>(
+        &self,
+        model: &mut M,
+        slot: usize,
+        start: EpisodeStart,
+        scene_id: &str,
+        rollout_index: u64,
+    ) -> Result<AgentEpisode> {
+        let seed = rollout_seed(self.seed, &start.episode_id, rollout_index);
+        let start = EpisodeStart { seed, ..start };
+        model.begin(slot, &start)?;
+        Ok(AgentEpisode {
+            rollout: Rollout {
+                record: EpisodeRecord {
+                    episode_id: start.episode_id,
+                    scene_id: scene_id.to_string(),
+                    ..EpisodeRecord::default()
+                },
+                outcome: RolloutOutcome {
+                    initial_distance: f64::INFINITY,
+                    steps: Vec::new(),
+                    success: false,
+                },
+                decisions: Vec::new(),
+                samples: Vec::new(),
+                seed,
+            },
+            rng: ChaCha8Rng::seed_from_u64(splitmix64(seed ^ 0xa6e7_0000_0000_0001)),
+            hist: EntropyHistory::new(self.cfg.history, self.modes.num_outputs()),
+            queue: VecDeque::new(),
+            pending: None,
+            decision_steps: 0,
+            clock: Instant::now(),
+        })
     }
 
     /// Starts episode `input` in `slot`: the model's context, the env's reset, the record.
@@ -329,72 +512,48 @@ impl Agent<'_> {
         M: NavModel,
         E: NavEnv<Obs = M::Obs>,
     {
-        let seed = rollout_seed(self.seed, env.episode_id(), rollout_index);
-        model.begin(
-            slot,
-            &EpisodeStart {
-                episode_id: env.episode_id().to_string(),
-                instruction: env.instruction().to_string(),
-                seed,
-            },
-        )?;
-        let clock = Instant::now();
+        let start = EpisodeStart {
+            episode_id: env.episode_id().to_string(),
+            instruction: env.instruction().to_string(),
+            seed: 0,
+        };
+        let mut episode = self.begin_episode(model, slot, start, env.scene_id(), rollout_index)?;
+        episode.clock = Instant::now();
         let obs = env.reset()?;
         let pose = env.pose();
-        let rollout = Rollout {
-            record: EpisodeRecord {
-                episode_id: env.episode_id().to_string(),
-                scene_id: env.scene_id().to_string(),
-                start_position: pose.position,
-                start_heading: pose.heading,
-                ..EpisodeRecord::default()
-            },
-            outcome: RolloutOutcome {
-                initial_distance: env.distance_to_goal(),
-                steps: Vec::new(),
-                success: false,
-            },
-            decisions: Vec::new(),
-            samples: Vec::new(),
-            seed,
-        };
+        episode.rollout.record.start_position = pose.position;
+        episode.rollout.record.start_heading = pose.heading;
+        episode.rollout.outcome.initial_distance = env.distance_to_goal();
         Ok(Running {
             input,
             env,
             obs,
-            rollout,
-            rng: ChaCha8Rng::seed_from_u64(splitmix64(seed ^ 0xa6e7_0000_0000_0001)),
-            hist: EntropyHistory::new(self.cfg.history, self.modes.num_outputs()),
-            queue: VecDeque::new(),
-            pending: None,
-            decision_steps: 0,
-            clock,
+            episode,
         })
     }
 
-    /// Model decisions for the episodes whose queue ran dry: draft, UAR and trigger,
-    /// reasoning and the reasoning-conditioned action, then the chosen text's primitives
-    /// queued.
-    fn decide<M, E>(&self, model: &mut M, running: &mut [Option<Running<E>>]) -> Result<()>
-    where
-        M: NavModel,
-        E: NavEnv<Obs = M::Obs>,
-    {
+    /// Model decisions for episodes whose queue ran dry: draft, UAR and trigger, reasoning
+    /// and the reasoning-conditioned action, then the chosen text's primitives queued (the
+    /// decision goes with the first of them, [`AgentEpisode::next_primitive`]). One batched
+    /// call of each kind for all of `due`.
+    pub fn decide<M: NavModel>(
+        &self,
+        model: &mut M,
+        due: &mut [Deciding<'_, M::Obs>],
+    ) -> Result<()> {
         let n_out = self.modes.num_outputs();
         let lambda = self.trigger.effective_lambda().unwrap_or(1.0);
-        let need: Vec<usize> = (0..running.len())
-            .filter(|&i| running[i].as_ref().is_some_and(|r| r.queue.is_empty()))
-            .collect();
-        if need.is_empty() {
+        if due.is_empty() {
             return Ok(());
         }
-        let drafts = model.act(&act_requests(running, &need))?;
-        check_len("act", drafts.len(), need.len())?;
-        let mut feats = Vec::with_capacity(need.len());
-        let mut entropies = Vec::with_capacity(need.len());
-        for (&i, d) in need.iter().zip(&drafts) {
+        let all: Vec<usize> = (0..due.len()).collect();
+        let drafts = model.act(&act_requests(due, &all))?;
+        check_len("act", drafts.len(), due.len())?;
+        let mut feats = Vec::with_capacity(due.len());
+        let mut entropies = Vec::with_capacity(due.len());
+        for (item, d) in due.iter_mut().zip(&drafts) {
             let h = action_entropy(&d.distributions, self.cfg.entropy_bound);
-            let r = occupied(running, i)?;
+            let r = &mut *item.episode;
             r.hist.push(h.value);
             entropies.push(h);
             feats.push(r.hist.features());
@@ -414,11 +573,11 @@ impl Agent<'_> {
             }
             _ => None,
         };
-        let mut reasoners: Vec<(usize, usize)> = Vec::new(); // (position in need, mode index)
-        let mut chosen = Vec::with_capacity(need.len());
-        for (k, &i) in need.iter().enumerate() {
+        let mut reasoners: Vec<(usize, usize)> = Vec::new(); // (position in due, mode index)
+        let mut chosen = Vec::with_capacity(due.len());
+        for (k, item) in due.iter_mut().enumerate() {
             let pi = pi_sel.as_ref().map(|p| p[k].as_slice());
-            let r = occupied(running, i)?;
+            let r = &mut *item.episode;
             let dec = self.trigger.decide(
                 r.decision_steps,
                 &r.hist,
@@ -447,7 +606,7 @@ impl Agent<'_> {
         }
         // Reason, then act again with the reasoning in context.
         let mut finals: Vec<Option<(ActOutput, ActionEntropy)>> =
-            (0..need.len()).map(|_| None).collect();
+            (0..due.len()).map(|_| None).collect();
         let mut reasons = Vec::new();
         if !reasoners.is_empty() {
             let rreqs: Vec<ReasonRequest> = reasoners
@@ -457,15 +616,15 @@ impl Agent<'_> {
                         CoreError::config("modes", format!("no mode at output {m}"))
                     })?;
                     Ok(ReasonRequest {
-                        slot: need[k],
+                        slot: due[k].slot,
                         mode,
                     })
                 })
                 .collect::<Result<_>>()?;
             reasons = model.reason(&rreqs)?;
             check_len("reason", reasons.len(), rreqs.len())?;
-            let again: Vec<usize> = reasoners.iter().map(|&(k, _)| need[k]).collect();
-            let acts = model.act(&act_requests(running, &again))?;
+            let again: Vec<usize> = reasoners.iter().map(|&(k, _)| k).collect();
+            let acts = model.act(&act_requests(due, &again))?;
             check_len("act", acts.len(), reasoners.len())?;
             for (&(k, _), a) in reasoners.iter().zip(acts) {
                 let h = action_entropy(&a.distributions, self.cfg.entropy_bound);
@@ -475,14 +634,16 @@ impl Agent<'_> {
         let mut reason_iter = reasoners.iter().map(|r| r.0).zip(reasons);
         let mut next_reason = reason_iter.next();
         for (k, (draft, dec)) in drafts.into_iter().zip(chosen).enumerate() {
-            let r = occupied(running, need[k])?;
-            let mut info = ModelInfo {
+            let r = &mut *due[k].episode;
+            let mut info = ModelCall {
                 entropy: entropies[k],
-                mode_index: dec.index,
+                mode: self.modes.mode_at(dec.index),
                 reasoning_tokens: 0,
                 reasoning_text: None,
                 action_tokens: draft.tokens,
                 action_text: String::new(),
+                primitives: Vec::new(),
+                fallback: false,
                 model_ms: draft.wall_ms,
             };
             if next_reason.as_ref().is_some_and(|(rk, _)| *rk == k) {
@@ -503,11 +664,12 @@ impl Agent<'_> {
                 None => draft,
             };
             if action.actions.is_empty() {
-                r.rollout.record.parse_failures += 1;
-                r.queue.push_back(self.cfg.parse_fallback);
+                info.fallback = true;
+                info.primitives.push(self.cfg.parse_fallback);
             } else {
-                r.queue.extend(action.actions.iter().copied());
+                info.primitives.extend(action.actions.iter().copied());
             }
+            r.queue.extend(info.primitives.iter().copied());
             info.action_text = action.text;
             let env_step = r.rollout.record.steps.len();
             r.rollout.decisions.push(StepDecision {
@@ -538,51 +700,17 @@ impl Agent<'_> {
             let Some(r) = slot.as_mut() else {
                 continue;
             };
-            let Some(action) = r.queue.pop_front() else {
+            let Some((action, call)) = r.episode.next_primitive() else {
                 continue;
             };
             let (o, done) = r.env.step(action)?;
             r.obs = o;
-            let pose = r.env.pose();
             let distance = r.env.distance_to_goal();
-            let mut step = StepRecord {
-                position: pose.position,
-                heading: pose.heading,
-                stop: action == Action::Stop,
-                action: Some(action.id()),
-                distance_to_goal: Some(distance),
-                ..StepRecord::default()
-            };
-            let mut reasoning_tokens = 0;
-            if let Some(info) = r.pending.take() {
-                let rec = &mut r.rollout.record;
-                step.entropy = Some(info.entropy.value);
-                if !info.entropy.exact {
-                    step.entropy_upper = Some(info.entropy.upper);
-                    step.missing_mass = Some(info.entropy.max_missing_mass);
-                }
-                step.mode = self.modes.mode_at(info.mode_index);
-                step.reasoning_tokens = info.reasoning_tokens;
-                step.reasoning_text = info.reasoning_text;
-                step.action_tokens = info.action_tokens;
-                step.action_text = Some(info.action_text);
-                step.model_ms = info.model_ms;
-                if let Some(m) = step.mode {
-                    *rec.reasoning_calls.entry(m).or_insert(0) += 1;
-                }
-                rec.reasoning_tokens += info.reasoning_tokens as u64;
-                rec.action_tokens += info.action_tokens as u64;
-                reasoning_tokens = info.reasoning_tokens;
-            }
-            r.rollout.record.steps.push(step);
-            r.rollout.outcome.steps.push(RewardStep {
-                distance_after: distance,
-                reasoning_tokens,
-            });
+            r.episode
+                .record_step(action, call.as_ref(), r.env.pose(), distance);
             if done || r.env.stop_called() || r.env.steps_taken() >= self.cfg.max_steps {
-                r.queue.clear();
-                r.rollout.outcome.success = r.env.stop_called() && distance < self.success_distance;
-                r.rollout.record.wall_ms = r.clock.elapsed().as_secs_f64() * 1e3;
+                r.episode
+                    .finish(r.env.stop_called() && distance < self.success_distance);
                 ended.push(i);
             }
         }
@@ -593,7 +721,7 @@ impl Agent<'_> {
             .iter()
             .enumerate()
             .filter_map(|(i, r)| r.as_ref().map(|r| (i, r)))
-            .filter(|(_, r)| !r.queue.is_empty())
+            .filter(|(_, r)| !r.episode.needs_decision())
             .map(|(i, r)| ActRequest {
                 slot: i,
                 obs: &r.obs,

@@ -43,7 +43,10 @@ pub mod train;
 pub mod trigger;
 pub mod uar;
 
-pub use agent::{rollout_seed, Agent, DecisionSample, Rollout, StepDecision, StreamStats};
+pub use agent::{
+    push_step, rollout_seed, Agent, AgentEpisode, Deciding, DecisionSample, ModelCall, Rollout,
+    StepDecision, StreamStats,
+};
 pub use calibrate::{calibrate_tau0, Calibration};
 pub use config::{
     AgentConfig, CalibrationConfig, CalibrationStatistic, CostReference, LengthBasis,
