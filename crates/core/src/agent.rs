@@ -300,6 +300,28 @@ impl AgentEpisode {
         });
     }
 
+    /// What a decision changes in this state, to [`AgentEpisode::rewind`] a decision whose
+    /// batched model call failed (a server then retries the episodes the failure was not
+    /// about; the model's own slot context is the model's business).
+    pub fn mark(&self) -> DecisionMark {
+        DecisionMark {
+            hist: self.hist.clone(),
+            rng: self.rng.clone(),
+            decision_steps: self.decision_steps,
+            samples: self.rollout.samples.len(),
+            decisions: self.rollout.decisions.len(),
+        }
+    }
+
+    /// Undoes what happened since `mark` (a failed [`Agent::decide`] leaves the queue alone).
+    pub fn rewind(&mut self, mark: DecisionMark) {
+        self.hist = mark.hist;
+        self.rng = mark.rng;
+        self.decision_steps = mark.decision_steps;
+        self.rollout.samples.truncate(mark.samples);
+        self.rollout.decisions.truncate(mark.decisions);
+    }
+
     /// Ends the episode after its last recorded step: drops what is queued, sets the
     /// outcome and the wall time.
     pub fn finish(&mut self, success: bool) {
@@ -308,6 +330,16 @@ impl AgentEpisode {
         self.rollout.outcome.success = success;
         self.rollout.record.wall_ms = self.clock.elapsed().as_secs_f64() * 1e3;
     }
+}
+
+/// See [`AgentEpisode::mark`].
+#[derive(Debug, Clone)]
+pub struct DecisionMark {
+    hist: EntropyHistory,
+    rng: ChaCha8Rng,
+    decision_steps: u32,
+    samples: usize,
+    decisions: usize,
 }
 
 /// An episode due for a decision in [`Agent::decide`]: its model slot, its state and its

@@ -44,8 +44,8 @@ pub mod trigger;
 pub mod uar;
 
 pub use agent::{
-    push_step, rollout_seed, Agent, AgentEpisode, Deciding, DecisionSample, ModelCall, Rollout,
-    StepDecision, StreamStats,
+    push_step, rollout_seed, Agent, AgentEpisode, Deciding, DecisionMark, DecisionSample,
+    ModelCall, Rollout, StepDecision, StreamStats,
 };
 pub use calibrate::{calibrate_tau0, Calibration};
 pub use config::{

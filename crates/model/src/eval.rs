@@ -490,6 +490,127 @@ fn trajectories(records: &[EpisodeRecord]) -> Trajectories {
         .collect()
 }
 
+/// What the agent of a run is made of, as `adanav eval` and `adanav serve` take it from
+/// their flags: the trigger, the modes, the simulator settings the loop caps itself with,
+/// the parse fallback and the root seed.
+#[derive(Debug, Clone)]
+pub struct AgentSpec {
+    /// Heuristic trigger (ignored when `policy` is given).
+    pub reasoning: Reasoning,
+    /// Enabled modes.
+    pub modes: ModeSetKind,
+    /// A lambda-based trigger.
+    pub policy: Option<LearnedPolicy>,
+    /// Simulator settings (step budget, success radius).
+    pub sim: SimEnvConfig,
+    /// Primitive taken on a parse failure.
+    pub parse_fallback: Action,
+    /// Root seed.
+    pub seed: u64,
+}
+
+/// The owned parts of an [`Agent`] (it borrows the modes and the UAR block), checked
+/// against the model's feature sizes: one construction for evaluation and serving.
+#[derive(Debug, Clone)]
+pub struct AgentParts {
+    /// Enabled modes.
+    pub modes: ModeSet,
+    /// The UAR block of a lambda-based trigger.
+    pub uar: Option<UarBlock>,
+    /// The trigger.
+    pub trigger: Trigger,
+    /// The prior.
+    pub prior: PriorConfig,
+    /// Loop settings.
+    pub cfg: AgentConfig,
+    /// Success radius, metres.
+    pub success_distance: f64,
+    /// Root seed.
+    pub seed: u64,
+}
+
+impl AgentParts {
+    /// Builds the trigger of `spec` and checks a UAR block against `dims` and the modes.
+    pub fn new(spec: &AgentSpec, dims: adanav::FeatureDims) -> Result<AgentParts, EvalRunError> {
+        let modes = ModeSet::from_kind(&spec.modes)?;
+        let heuristic = |kind, interval| TriggerConfig {
+            kind,
+            interval,
+            ..TriggerConfig::default()
+        };
+        let (trigger_cfg, lambda, uar, prior) = match &spec.policy {
+            Some(p) => (heuristic(p.kind, 1), p.lambda, p.uar.clone(), p.prior),
+            None => {
+                let cfg = match spec.reasoning {
+                    Reasoning::None => heuristic(TriggerKind::None, 1),
+                    Reasoning::Always => heuristic(TriggerKind::Always, 1),
+                    Reasoning::Every(n) => heuristic(TriggerKind::Interval, n),
+                    Reasoning::Random(rate) => TriggerConfig {
+                        kind: TriggerKind::Random,
+                        random_rate: rate,
+                        ..TriggerConfig::default()
+                    },
+                };
+                (cfg, 1.0, None, PriorConfig::default())
+            }
+        };
+        let trigger = Trigger::from_config(&trigger_cfg, lambda)?;
+        if trigger.needs_uar() && uar.is_none() {
+            return Err(adanav::CoreError::config(
+                "policy.uar",
+                "this trigger needs a trained UAR block (adanav train)",
+            )
+            .into());
+        }
+        if let Some(u) = &uar {
+            let (have, d) = (dims, u.dims());
+            if (d.obs, d.instr, d.outputs) != (have.obs, have.instr, modes.num_outputs()) {
+                return Err(adanav::CoreError::config(
+                    "policy.uar",
+                    format!(
+                        "the UAR block was trained for obs {} / instr {} features and {} outputs, \
+                         but this model gives {} / {} and the modes give {} outputs: evaluate \
+                         with the model and --modes it was trained with",
+                        d.obs,
+                        d.instr,
+                        d.outputs,
+                        have.obs,
+                        have.instr,
+                        modes.num_outputs()
+                    ),
+                )
+                .into());
+            }
+        }
+        Ok(AgentParts {
+            modes,
+            uar,
+            trigger,
+            prior,
+            cfg: AgentConfig {
+                max_steps: spec.sim.agent.max_steps as u32,
+                parse_fallback: spec.parse_fallback,
+                ..AgentConfig::default()
+            },
+            success_distance: spec.sim.agent.success_distance,
+            seed: spec.seed,
+        })
+    }
+
+    /// The agent over these parts.
+    pub fn agent(&self) -> Agent<'_> {
+        Agent {
+            modes: &self.modes,
+            uar: self.uar.as_ref(),
+            trigger: self.trigger,
+            prior: self.prior,
+            cfg: self.cfg,
+            success_distance: self.success_distance,
+            seed: self.seed,
+        }
+    }
+}
+
 /// Runs the evaluation with `model` on the simulator ([`SimEnvSource`]); `progress` gets
 /// a line every `batch` finished episodes.
 pub fn run_eval<M: NavModel<Obs = RgbFrame>>(
@@ -546,69 +667,18 @@ where
         .collect();
     let skipped = selected.len() - todo.len();
     let source = make_source(todo, opts.sim)?;
-    let modes = ModeSet::from_kind(&opts.modes)?;
-    let heuristic = |kind, interval| TriggerConfig {
-        kind,
-        interval,
-        ..TriggerConfig::default()
-    };
-    let (trigger_cfg, lambda, uar, prior) = match &opts.policy {
-        Some(p) => (heuristic(p.kind, 1), p.lambda, p.uar.as_ref(), p.prior),
-        None => {
-            let cfg = match opts.reasoning {
-                Reasoning::None => heuristic(TriggerKind::None, 1),
-                Reasoning::Always => heuristic(TriggerKind::Always, 1),
-                Reasoning::Every(n) => heuristic(TriggerKind::Interval, n),
-                Reasoning::Random(rate) => TriggerConfig {
-                    kind: TriggerKind::Random,
-                    random_rate: rate,
-                    ..TriggerConfig::default()
-                },
-            };
-            (cfg, 1.0, None, PriorConfig::default())
-        }
-    };
-    let trigger = Trigger::from_config(&trigger_cfg, lambda)?;
-    if trigger.needs_uar() && uar.is_none() {
-        return Err(adanav::CoreError::config(
-            "policy.uar",
-            "this trigger needs a trained UAR block (adanav train)",
-        )
-        .into());
-    }
-    if let Some(u) = uar {
-        let (have, dims) = (model.feature_dims(), u.dims());
-        if (dims.obs, dims.instr, dims.outputs) != (have.obs, have.instr, modes.num_outputs()) {
-            return Err(adanav::CoreError::config(
-                "policy.uar",
-                format!(
-                    "the UAR block was trained for obs {} / instr {} features and {} outputs, \
-                     but this model gives {} / {} and the modes give {} outputs: evaluate \
-                     with the model and --modes it was trained with",
-                    dims.obs,
-                    dims.instr,
-                    dims.outputs,
-                    have.obs,
-                    have.instr,
-                    modes.num_outputs()
-                ),
-            )
-            .into());
-        }
-    }
-    let agent = Agent {
-        modes: &modes,
-        uar,
-        trigger,
-        prior,
-        cfg: AgentConfig {
-            max_steps: opts.sim.agent.max_steps as u32,
+    let parts = AgentParts::new(
+        &AgentSpec {
+            reasoning: opts.reasoning,
+            modes: opts.modes.clone(),
+            policy: opts.policy.clone(),
+            sim: opts.sim,
             parse_fallback: opts.parse_fallback,
-            ..AgentConfig::default()
+            seed: opts.seed,
         },
-        success_distance: opts.sim.agent.success_distance,
-        seed: opts.seed,
-    };
+        model.feature_dims(),
+    )?;
+    let agent = parts.agent();
     let t0 = Instant::now();
     let mut ran = 0;
     // Continuous batching: a slot whose episode ends starts the next one at once. Each
