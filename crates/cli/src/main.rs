@@ -50,6 +50,14 @@ enum Command {
     Demo(cmd::demo::Args),
     /// Run the paper's ablations on top of the main study and add them to its report.
     Ablate(cmd::ablate::Args),
+    /// Serve AdaNav to robots over HTTP / WebSocket (native API, StreamVLN's /eval_vln).
+    Serve(cmd::serve::Args),
+    /// Drive a robot running rosbridge_server with a navigation server.
+    Robot(cmd::robot::Args),
+    /// Play simulator episodes against a server, one or many robots at once.
+    SimRobot(cmd::sim_robot::Args),
+    /// Benchmark the server with 1, 10 and 100 simulated robots against in-process eval.
+    BenchServe(cmd::bench_serve::Args),
 }
 
 fn main() -> ExitCode {
@@ -62,6 +70,9 @@ fn main() -> ExitCode {
             | Command::Demo(_)
             | Command::Ablate(_)
             | Command::BenchModel(_)
+            | Command::Serve(_)
+            | Command::Robot(_)
+            | Command::BenchServe(_)
     ) {
         adanav_model::embedded::configure_inference_threads();
     }
@@ -78,6 +89,10 @@ fn main() -> ExitCode {
         Command::Pretrain(a) => cmd::pretrain::run(a),
         Command::Demo(a) => cmd::demo::run(a),
         Command::Ablate(a) => cmd::ablate::run(a),
+        Command::Serve(a) => cmd::serve::run(a),
+        Command::Robot(a) => cmd::robot::run(a),
+        Command::SimRobot(a) => cmd::sim_robot::run(a),
+        Command::BenchServe(a) => cmd::bench_serve::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

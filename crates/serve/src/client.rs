@@ -72,7 +72,10 @@ impl NavClient {
         }
         serde_json::from_str(&text).map_err(|e| ServeError::Http {
             url: url.to_string(),
-            problem: format!("unexpected reply ({e}): {}", text.chars().take(300).collect::<String>()),
+            problem: format!(
+                "unexpected reply ({e}): {}",
+                text.chars().take(300).collect::<String>()
+            ),
         })
     }
 

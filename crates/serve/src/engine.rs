@@ -112,7 +112,11 @@ fn model_error(e: &CoreError) -> ApiError {
 }
 
 fn session_id() -> String {
-    format!("{:016x}{:016x}", rand::random::<u64>(), rand::random::<u64>())
+    format!(
+        "{:016x}{:016x}",
+        rand::random::<u64>(),
+        rand::random::<u64>()
+    )
 }
 
 impl<M: NavModel<Obs = RgbFrame>> Engine<M> {
@@ -216,7 +220,9 @@ impl<M: NavModel<Obs = RgbFrame>> Engine<M> {
                     let _ = reply.send(Err(ApiError::new(
                         409,
                         "session_finished",
-                        format!("the session ended ({why}): create a new session for the next episode"),
+                        format!(
+                            "the session ended ({why}): create a new session for the next episode"
+                        ),
                     )));
                     return;
                 }
@@ -286,7 +292,11 @@ impl<M: NavModel<Obs = RgbFrame>> Engine<M> {
             }
         }
         let id = session_id();
-        let episode_id = req.settings.episode_id.clone().unwrap_or_else(|| id.clone());
+        let episode_id = req
+            .settings
+            .episode_id
+            .clone()
+            .unwrap_or_else(|| id.clone());
         let slot = match self.free_slots.pop_first() {
             Some(s) => s,
             None => {
@@ -300,23 +310,19 @@ impl<M: NavModel<Obs = RgbFrame>> Engine<M> {
             seed: 0,
         };
         let agent = self.parts.agent();
-        let episode = match agent.begin_episode(
-            &mut self.model,
-            slot,
-            start,
-            "",
-            req.settings.rollout_index,
-        ) {
-            Ok(e) => e,
-            Err(e) => {
-                self.release(Some(slot));
-                return Err(ApiError::new(
-                    502,
-                    "backend_failed",
-                    format!("starting the session failed: {e}"),
-                ));
-            }
-        };
+        let episode =
+            match agent.begin_episode(&mut self.model, slot, start, "", req.settings.rollout_index)
+            {
+                Ok(e) => e,
+                Err(e) => {
+                    self.release(Some(slot));
+                    return Err(ApiError::new(
+                        502,
+                        "backend_failed",
+                        format!("starting the session failed: {e}"),
+                    ));
+                }
+            };
         self.sessions.insert(
             id.clone(),
             Session {
@@ -460,9 +466,9 @@ impl<M: NavModel<Obs = RgbFrame>> Engine<M> {
                     let err = model_error(&e);
                     for (&k, mark) in due.iter().zip(marks) {
                         let s = &mut work[k].0;
-                        let innocent = named.as_ref().is_some_and(|n| {
-                            n != &s.episode.rollout().record.episode_id
-                        });
+                        let innocent = named
+                            .as_ref()
+                            .is_some_and(|n| n != &s.episode.rollout().record.episode_id);
                         if innocent {
                             s.episode.rewind(mark);
                             retry.push(k);
@@ -506,8 +512,15 @@ impl<M: NavModel<Obs = RgbFrame>> Engine<M> {
                 self.metrics.reasoning(mode_name(m));
             }
             // The server does not know the robot's pose: the record keeps the decisions.
-            s.episode
-                .record_step(action, call.as_ref(), Pose { position: [0.0; 3], heading: 0.0 }, f64::NAN);
+            s.episode.record_step(
+                action,
+                call.as_ref(),
+                Pose {
+                    position: [0.0; 3],
+                    heading: 0.0,
+                },
+                f64::NAN,
+            );
             let step = s.steps;
             s.steps += 1;
             let done = action == Action::Stop || s.steps >= s.max_steps;

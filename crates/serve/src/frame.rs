@@ -127,7 +127,10 @@ mod tests {
         let png = encode_png(&f).unwrap();
         assert_eq!(decode_frame(&png, 32, 24).unwrap(), f);
         let big = decode_frame(&encode_jpeg(&frame(100, 60), 90).unwrap(), 32, 24).unwrap();
-        assert_eq!((big.width, big.height, big.rgb.len()), (32, 24, 32 * 24 * 3));
+        assert_eq!(
+            (big.width, big.height, big.rgb.len()),
+            (32, 24, 32 * 24 * 3)
+        );
     }
 
     #[test]

@@ -103,7 +103,10 @@ impl Metrics {
         for (e, n) in &g.requests {
             let _ = writeln!(s, "adanav_requests_total{{endpoint=\"{e}\"}} {n}");
         }
-        let _ = writeln!(s, "# HELP adanav_errors_total Error replies by endpoint and status.");
+        let _ = writeln!(
+            s,
+            "# HELP adanav_errors_total Error replies by endpoint and status."
+        );
         let _ = writeln!(s, "# TYPE adanav_errors_total counter");
         for ((e, st), n) in &g.errors {
             let _ = writeln!(
@@ -111,7 +114,10 @@ impl Metrics {
                 "adanav_errors_total{{endpoint=\"{e}\",status=\"{st}\"}} {n}"
             );
         }
-        let _ = writeln!(s, "# HELP adanav_step_latency_seconds Server time of a step.");
+        let _ = writeln!(
+            s,
+            "# HELP adanav_step_latency_seconds Server time of a step."
+        );
         let _ = writeln!(s, "# TYPE adanav_step_latency_seconds histogram");
         for (c, b) in g.latency_counts.iter().zip(BUCKETS) {
             let _ = writeln!(s, "adanav_step_latency_seconds_bucket{{le=\"{b}\"}} {c}");
@@ -123,7 +129,10 @@ impl Metrics {
         );
         let _ = writeln!(s, "adanav_step_latency_seconds_sum {}", g.latency_sum);
         let _ = writeln!(s, "adanav_step_latency_seconds_count {}", g.latency_count);
-        let _ = writeln!(s, "# HELP adanav_reasoning_calls_total Reasoning calls by mode.");
+        let _ = writeln!(
+            s,
+            "# HELP adanav_reasoning_calls_total Reasoning calls by mode."
+        );
         let _ = writeln!(s, "# TYPE adanav_reasoning_calls_total counter");
         for (m, n) in &g.reasoning {
             let _ = writeln!(s, "adanav_reasoning_calls_total{{mode=\"{m}\"}} {n}");

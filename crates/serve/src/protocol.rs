@@ -140,11 +140,14 @@ impl StepReply {
             action: action.id(),
             decision: call.is_some(),
             action_text: call.map(|c| c.action_text.clone()),
-            primitives: call.map_or_else(Vec::new, |c| c.primitives.iter().map(|a| a.id()).collect()),
+            primitives: call
+                .map_or_else(Vec::new, |c| c.primitives.iter().map(|a| a.id()).collect()),
             entropy: call.map(|c| c.entropy.value),
             entropy_exact: call.map(|c| c.entropy.exact),
             entropy_upper: call.filter(|c| !c.entropy.exact).map(|c| c.entropy.upper),
-            missing_mass: call.filter(|c| !c.entropy.exact).map(|c| c.entropy.max_missing_mass),
+            missing_mass: call
+                .filter(|c| !c.entropy.exact)
+                .map(|c| c.entropy.max_missing_mass),
             reasoning: call.and_then(|c| {
                 Some(Reasoning {
                     mode: c.mode?,
@@ -189,7 +192,11 @@ impl StepReply {
             reasoning_text: self.reasoning.as_ref().map(|r| r.text.clone()),
             action_tokens: self.action_tokens,
             action_text: self.action_text.clone().unwrap_or_default(),
-            primitives: self.primitives.iter().filter_map(|&a| Action::from_id(a)).collect(),
+            primitives: self
+                .primitives
+                .iter()
+                .filter_map(|&a| Action::from_id(a))
+                .collect(),
             fallback: self.fallback,
             model_ms: self.model_ms,
         })

@@ -79,12 +79,13 @@ pub fn compressed_image_data(msg: &Value) -> Option<Vec<u8>> {
 impl Rosbridge {
     /// Connects to `url` (e.g. `ws://robot:9090`).
     pub async fn connect(url: &str) -> Result<Rosbridge> {
-        let (ws, _) = tokio_tungstenite::connect_async(url)
-            .await
-            .map_err(|e| ServeError::Rosbridge {
-                url: url.to_string(),
-                problem: format!("connecting: {e}"),
-            })?;
+        let (ws, _) =
+            tokio_tungstenite::connect_async(url)
+                .await
+                .map_err(|e| ServeError::Rosbridge {
+                    url: url.to_string(),
+                    problem: format!("connecting: {e}"),
+                })?;
         Ok(Rosbridge {
             url: url.to_string(),
             ws,

@@ -235,11 +235,19 @@ fn router(state: AppState, max_body: usize) -> Router {
 }
 
 async fn not_found() -> ApiError {
-    ApiError::new(404, "not_found", "no such endpoint (see the README's API section)")
+    ApiError::new(
+        404,
+        "not_found",
+        "no such endpoint (see the README's API section)",
+    )
 }
 
 async fn method_not_allowed() -> ApiError {
-    ApiError::new(405, "method_not_allowed", "this endpoint does not take that method")
+    ApiError::new(
+        405,
+        "method_not_allowed",
+        "this endpoint does not take that method",
+    )
 }
 
 /// Constant-time comparison, so the token cannot be guessed byte by byte from timings.
@@ -313,7 +321,11 @@ fn body_error(e: axum::extract::rejection::BytesRejection) -> ApiError {
         )
     } else {
         ApiError::new(
-            if (400..500).contains(&status) { status } else { 400 },
+            if (400..500).contains(&status) {
+                status
+            } else {
+                400
+            },
             "bad_body",
             e.body_text(),
         )
@@ -321,11 +333,18 @@ fn body_error(e: axum::extract::rejection::BytesRejection) -> ApiError {
 }
 
 fn parse_json<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> std::result::Result<T, ApiError> {
-    serde_json::from_slice(bytes)
-        .map_err(|e| ApiError::bad_request("bad_json", format!("the body is not the expected JSON: {e}")))
+    serde_json::from_slice(bytes).map_err(|e| {
+        ApiError::bad_request(
+            "bad_json",
+            format!("the body is not the expected JSON: {e}"),
+        )
+    })
 }
 
-async fn create(State(st): State<AppState>, body: std::result::Result<Bytes, axum::extract::rejection::BytesRejection>) -> Response {
+async fn create(
+    State(st): State<AppState>,
+    body: std::result::Result<Bytes, axum::extract::rejection::BytesRejection>,
+) -> Response {
     let r = async {
         let body = body.map_err(body_error)?;
         let req: CreateSession = parse_json(&body)?;
@@ -395,7 +414,11 @@ async fn frame_bytes(req: Request) -> std::result::Result<Bytes, ApiError> {
 
 fn multipart_error(e: axum::extract::multipart::MultipartError) -> ApiError {
     if e.status().as_u16() == 413 {
-        ApiError::new(413, "body_too_large", "the request body is over the server's limit")
+        ApiError::new(
+            413,
+            "body_too_large",
+            "the request body is over the server's limit",
+        )
     } else {
         ApiError::bad_request("bad_multipart", e.body_text())
     }
@@ -473,10 +496,18 @@ async fn eval_vln(State(st): State<AppState>, req: Request) -> Response {
         };
         let key = req.session.clone().unwrap_or_else(|| "default".into());
         if key.len() > 128 {
-            return Err(ApiError::bad_request("bad_json", "`session` is longer than 128 bytes"));
+            return Err(ApiError::bad_request(
+                "bad_json",
+                "`session` is longer than 128 bytes",
+            ));
         }
         let frame = decode(&st, image).await?;
-        let existing = st.vln.lock().unwrap_or_else(|e| e.into_inner()).get(&key).cloned();
+        let existing = st
+            .vln
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(&key)
+            .cloned();
         let id = match (existing, req.reset) {
             (Some(id), false) => id,
             (old, _) => {
@@ -538,30 +569,34 @@ async fn serve_ws(st: AppState, mut socket: WebSocket) {
         let Some(Ok(msg)) = msg else { break };
         let t0 = Instant::now();
         let reply: std::result::Result<WsReply, ApiError> = match msg {
-            Message::Text(text) => async {
-                let req: CreateSession = parse_json(text.as_bytes())?;
-                if let Some(old) = session.take() {
-                    let _ = st.ask(|tx| Command::Delete(old, tx)).await;
+            Message::Text(text) => {
+                async {
+                    let req: CreateSession = parse_json(text.as_bytes())?;
+                    if let Some(old) = session.take() {
+                        let _ = st.ask(|tx| Command::Delete(old, tx)).await;
+                    }
+                    let created = st.ask(|tx| Command::Create(req, tx)).await?;
+                    session = Some(created.session_id.clone());
+                    Ok(WsReply::Created(created))
                 }
-                let created = st.ask(|tx| Command::Create(req, tx)).await?;
-                session = Some(created.session_id.clone());
-                Ok(WsReply::Created(created))
+                .await
             }
-            .await,
-            Message::Binary(bytes) => async {
-                let id = session.clone().ok_or_else(|| {
-                    ApiError::bad_request(
-                        "no_session",
-                        "send {\"instruction\": ...} as a text message before the first frame",
-                    )
-                })?;
-                let frame = decode(&st, bytes).await?;
-                let mut r = run_step(&st, id, frame, false, t0).await?;
-                r.pop()
-                    .map(|r| WsReply::Step(Box::new(r)))
-                    .ok_or_else(|| ApiError::new(500, "internal", "no step reply"))
+            Message::Binary(bytes) => {
+                async {
+                    let id = session.clone().ok_or_else(|| {
+                        ApiError::bad_request(
+                            "no_session",
+                            "send {\"instruction\": ...} as a text message before the first frame",
+                        )
+                    })?;
+                    let frame = decode(&st, bytes).await?;
+                    let mut r = run_step(&st, id, frame, false, t0).await?;
+                    r.pop()
+                        .map(|r| WsReply::Step(Box::new(r)))
+                        .ok_or_else(|| ApiError::new(500, "internal", "no step reply"))
+                }
+                .await
             }
-            .await,
             Message::Close(_) => break,
             _ => continue,
         };

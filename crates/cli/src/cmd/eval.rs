@@ -5,7 +5,7 @@
 //! `--reasoning-text oracle` it reasons with the oracle's texts (a diagnostic ceiling,
 //! `adanav_model::oracle_reasoning`).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 use clap::ValueEnum;
@@ -143,22 +143,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     // One process per output directory (its records and checkpoints would mix).
     let _lock = crate::lock::DirLock::acquire(&args.out)?;
-    let mut modes = modes_kind(args.modes);
-    let (reasoning, policy) = match args.reasoning.as_str() {
-        "prior" | "learned" | "adanav" => {
-            let (policy, trained_modes) = learned_policy(&args)?;
-            if let Some(m) = trained_modes {
-                modes = m;
-            }
-            (Reasoning::None, Some(policy))
-        }
-        other => {
-            let r: Reasoning = other
-                .parse()
-                .map_err(|e: String| anyhow::anyhow!("--reasoning {e}"))?;
-            (r, None)
-        }
-    };
+    let (reasoning, policy, modes) = trigger_from_flags(
+        &args.reasoning,
+        args.uar.as_deref(),
+        args.calibration.as_deref(),
+        args.modes,
+    )?;
     let mut opts = EvalOptions {
         episodes: episodes.clone(),
         gt: args.gt.clone(),
@@ -306,15 +296,45 @@ fn modes_kind(m: ModesArg) -> ModeSetKind {
     }
 }
 
+/// The trigger of `--reasoning` (with `--uar` / `--calibration`) and the modes, as
+/// `adanav eval` and `adanav serve` take them.
+pub(crate) fn trigger_from_flags(
+    reasoning: &str,
+    uar: Option<&Path>,
+    calibration: Option<&Path>,
+    modes: ModesArg,
+) -> anyhow::Result<(Reasoning, Option<LearnedPolicy>, ModeSetKind)> {
+    let mut modes = modes_kind(modes);
+    Ok(match reasoning {
+        "prior" | "learned" | "adanav" => {
+            let (policy, trained_modes) = learned_policy(reasoning, uar, calibration)?;
+            if let Some(m) = trained_modes {
+                modes = m;
+            }
+            (Reasoning::None, Some(policy), modes)
+        }
+        other => {
+            let r: Reasoning = other
+                .parse()
+                .map_err(|e: String| anyhow::anyhow!("--reasoning {e}"))?;
+            (r, None, modes)
+        }
+    })
+}
+
 /// The lambda-based trigger of `--reasoning prior|learned|adanav`, and the modes the UAR
 /// block was trained with (which then replace `--modes`).
-fn learned_policy(args: &Args) -> anyhow::Result<(LearnedPolicy, Option<ModeSetKind>)> {
-    let kind = match args.reasoning.as_str() {
+fn learned_policy(
+    reasoning: &str,
+    uar: Option<&Path>,
+    calibration: Option<&Path>,
+) -> anyhow::Result<(LearnedPolicy, Option<ModeSetKind>)> {
+    let kind = match reasoning {
         "prior" => TriggerKind::PriorOnly,
         "learned" => TriggerKind::LearnedOnly,
         _ => TriggerKind::AdaNav,
     };
-    if let Some(dir) = &args.uar {
+    if let Some(dir) = uar {
         let meta = load_meta(dir)
             .with_context(|| format!("reading the training run {}", dir.display()))?
             .with_context(|| {
@@ -341,7 +361,7 @@ fn learned_policy(args: &Args) -> anyhow::Result<(LearnedPolicy, Option<ModeSetK
         };
         return Ok((policy, Some(meta.config.modes)));
     }
-    match (kind, &args.calibration) {
+    match (kind, calibration) {
         (TriggerKind::PriorOnly, Some(p)) => {
             let cal = Calibration::load(p)
                 .with_context(|| format!("reading {} (run adanav calibrate)", p.display()))?;
@@ -361,7 +381,7 @@ fn learned_policy(args: &Args) -> anyhow::Result<(LearnedPolicy, Option<ModeSetK
         }
         _ => bail!(
             "--reasoning {} needs --uar <adanav train run directory>{}",
-            args.reasoning,
+            reasoning,
             if kind == TriggerKind::PriorOnly {
                 " or --calibration <calibration.json>"
             } else {

@@ -2,6 +2,7 @@
 
 pub mod ablate;
 pub mod bench_model;
+pub mod bench_serve;
 pub mod bench_sim;
 pub mod calibrate;
 pub mod compare;
@@ -11,5 +12,8 @@ pub mod generate;
 pub mod openai_args;
 pub mod pretrain;
 pub mod render;
+pub mod robot;
 pub mod score;
+pub mod serve;
+pub mod sim_robot;
 pub mod train;

@@ -1,0 +1,236 @@
+//! `adanav serve`: the navigation server robots share (adanav_serve): the native session
+//! API, StreamVLN's `/eval_vln`, a WebSocket per robot, `/healthz` and `/metrics`. The
+//! model and the trigger come from the same flags, and the same construction, as
+//! `adanav eval`'s.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{bail, Context};
+
+use adanav_model::embedded::GenerationConfig;
+use adanav_model::eval::{AgentParts, AgentSpec};
+use adanav_model::{OpenAiModel, ParserConfig, SimEnvConfig};
+use adanav_serve::protocol::SimSettings;
+use adanav_serve::{EngineConfig, ServeConfig};
+
+use super::eval::{trigger_from_flags, ModelArg, ModesArg, DEFAULT_CHECKPOINT};
+use super::openai_args::{sim_config, OpenAiArgs};
+
+/// The model and trigger flags (those of `adanav eval`).
+#[derive(clap::Args, Debug, Clone)]
+pub struct ModelFlags {
+    /// Base model.
+    #[arg(long, value_enum, default_value = "embedded")]
+    pub model: ModelArg,
+    #[command(flatten)]
+    pub openai: OpenAiArgs,
+    /// Embedded-model checkpoint directory.
+    #[arg(long, default_value = DEFAULT_CHECKPOINT)]
+    pub checkpoint: PathBuf,
+    /// When to reason: none, always, every-N, random-P, or prior / learned / adanav
+    /// (with --uar or --calibration), as `adanav eval --reasoning`.
+    #[arg(long, default_value = "none")]
+    pub reasoning: String,
+    /// Training run directory (`adanav train --out`): its UAR block, prior and modes.
+    #[arg(long)]
+    pub uar: Option<PathBuf>,
+    /// calibration.json (tau0) for --reasoning prior without --uar.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
+    /// Enabled reasoning modes.
+    #[arg(long, value_enum, default_value = "all")]
+    pub modes: ModesArg,
+    /// Root seed (with each session's episode id it seeds the session, as in eval).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Instruction-span decoding of reasoning texts (embedded model only).
+    #[arg(long)]
+    pub instruction_spans: bool,
+}
+
+/// A loaded base model.
+pub enum Loaded {
+    /// The embedded VLA.
+    Embedded(Box<adanav_model::embedded::EmbeddedModel>),
+    /// An OpenAI-compatible server.
+    OpenAi(Box<OpenAiModel>),
+}
+
+impl ModelFlags {
+    /// The model, the agent's parts and the simulator settings the model expects.
+    pub fn load(&self) -> anyhow::Result<(Loaded, AgentParts, SimEnvConfig)> {
+        let (reasoning, policy, modes) = trigger_from_flags(
+            &self.reasoning,
+            self.uar.as_deref(),
+            self.calibration.as_deref(),
+            self.modes,
+        )?;
+        let (model, sim, fallback, dims) = match self.model {
+            ModelArg::Embedded => {
+                let mut m = crate::default_model::load(&self.checkpoint)?;
+                m.set_generation(GenerationConfig {
+                    instruction_spans: self.instruction_spans,
+                    ..GenerationConfig::default()
+                });
+                let sim = m.sim_config();
+                let dims = adanav::NavModel::feature_dims(&m);
+                (
+                    Loaded::Embedded(Box::new(m)),
+                    sim,
+                    ParserConfig::default().fallback.action(),
+                    dims,
+                )
+            }
+            ModelArg::Openai => {
+                if self.instruction_spans {
+                    bail!("--instruction-spans needs --model embedded");
+                }
+                let cfg = self.openai.resolve()?;
+                let sim = sim_config(&cfg);
+                let fallback = cfg.parser.fallback.action();
+                let m =
+                    OpenAiModel::new(cfg).context("setting up the OpenAI-compatible backend")?;
+                let dims = adanav::NavModel::feature_dims(&m);
+                (Loaded::OpenAi(Box::new(m)), sim, fallback, dims)
+            }
+        };
+        let parts = AgentParts::new(
+            &AgentSpec {
+                reasoning,
+                modes,
+                policy,
+                sim,
+                parse_fallback: fallback,
+                seed: self.seed,
+            },
+            dims,
+        )
+        .context("building the trigger")?;
+        Ok((model, parts, sim))
+    }
+}
+
+/// Server flags beside the model's.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ServerFlags {
+    /// Address to listen on: loopback by default; e.g. 0.0.0.0:8080 to expose it.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub listen: SocketAddr,
+    /// Environment variable holding a bearer token that every request but /healthz must
+    /// send (`Authorization: Bearer <token>`).
+    #[arg(long)]
+    pub api_key_env: Option<String>,
+    /// Largest request body, bytes.
+    #[arg(long, default_value_t = adanav_serve::server::DEFAULT_MAX_BODY)]
+    pub max_body_bytes: usize,
+    /// Sessions held at once.
+    #[arg(long, default_value_t = 256)]
+    pub max_sessions: usize,
+    /// Seconds after which an idle session is dropped.
+    #[arg(long, default_value_t = 300.0)]
+    pub idle_timeout_s: f64,
+    /// Milliseconds a batched round waits for the other sessions' frames.
+    #[arg(long, default_value_t = 5.0)]
+    pub batch_wait_ms: f64,
+}
+
+impl ServerFlags {
+    /// The server's config for a model expecting `sim`.
+    pub fn config(&self, sim: SimEnvConfig, trigger: String) -> anyhow::Result<ServeConfig> {
+        let api_key = match &self.api_key_env {
+            None => None,
+            Some(var) => {
+                let v = std::env::var(var).with_context(|| {
+                    format!("--api-key-env: environment variable `{var}` is not set")
+                })?;
+                if v.is_empty() {
+                    bail!("--api-key-env: environment variable `{var}` is empty");
+                }
+                Some(v)
+            }
+        };
+        if !(self.idle_timeout_s > 0.0 && self.idle_timeout_s.is_finite()) {
+            bail!("--idle-timeout-s must be positive");
+        }
+        if !(self.batch_wait_ms >= 0.0 && self.batch_wait_ms.is_finite()) {
+            bail!("--batch-wait-ms must be >= 0");
+        }
+        Ok(ServeConfig {
+            listen: self.listen,
+            api_key,
+            max_body_bytes: self.max_body_bytes,
+            engine: EngineConfig {
+                max_sessions: self.max_sessions,
+                idle_timeout: Duration::from_secs_f64(self.idle_timeout_s),
+                batch_wait: Duration::from_secs_f64(self.batch_wait_ms / 1e3),
+                frame_width: sim.camera.width,
+                frame_height: sim.camera.height,
+            },
+            sim: SimSettings {
+                agent: sim.agent,
+                camera: sim.camera,
+            },
+            trigger,
+        })
+    }
+}
+
+/// Arguments of `adanav serve`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    #[command(flatten)]
+    pub model: ModelFlags,
+    #[command(flatten)]
+    pub server: ServerFlags,
+}
+
+/// A tokio runtime for the server's I/O (the model runs on its own thread).
+pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
+}
+
+/// Starts a server for the loaded model on `rt` (ends on `signal`).
+pub fn start(
+    rt: &tokio::runtime::Runtime,
+    model: Loaded,
+    parts: AgentParts,
+    cfg: ServeConfig,
+    signal: impl std::future::Future<Output = ()> + Send + 'static,
+) -> anyhow::Result<adanav_serve::Server> {
+    let listen = cfg.listen;
+    let server = rt.block_on(async move {
+        match model {
+            Loaded::Embedded(m) => adanav_serve::start(*m, parts, cfg, signal).await,
+            Loaded::OpenAi(m) => adanav_serve::start(*m, parts, cfg, signal).await,
+        }
+    });
+    server.with_context(|| format!("starting the server on {listen}"))
+}
+
+/// Run the subcommand.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let (model, parts, sim) = args.model.load()?;
+    let trigger = format!("{:?}", parts.trigger);
+    let cfg = args.server.config(sim, trigger)?;
+    let rt = runtime()?;
+    let server = start(
+        &rt,
+        model,
+        parts,
+        cfg,
+        adanav_serve::server::shutdown_signal(),
+    )?;
+    eprintln!(
+        "adanav serve: listening on http://{} (POST /v1/sessions, /eval_vln, GET /v1/ws, /healthz, /metrics); Ctrl-C stops after the steps in flight",
+        server.addr
+    );
+    rt.block_on(server.wait()).context("serving")?;
+    eprintln!("adanav serve: stopped");
+    Ok(())
+}
