@@ -42,6 +42,17 @@ pub fn decode_frame(bytes: &[u8], width: u32, height: u32) -> Result<RgbFrame, A
             ))
         }
     }
+    // The JPEG decoder fills a truncated scan with grey instead of failing: a complete
+    // JPEG ends with the EOI marker (allowing a little padding after it).
+    if reader.format() == Some(ImageFormat::Jpeg) {
+        let tail = &bytes[bytes.len().saturating_sub(32)..];
+        if !tail.windows(2).any(|w| w == [0xff, 0xd9]) {
+            return Err(ApiError::bad_request(
+                "bad_image",
+                "the JPEG is truncated (no end-of-image marker): send the whole frame",
+            ));
+        }
+    }
     let mut limits = Limits::default();
     limits.max_image_width = Some(MAX_SIDE);
     limits.max_image_height = Some(MAX_SIDE);

@@ -550,8 +550,31 @@ async fn eval_vln(State(st): State<AppState>, req: Request) -> Response {
 /// `GET /v1/ws`: one session per connection. A text message `{instruction, settings}`
 /// starts (or restarts) the session; each binary message is a frame and gets a step reply;
 /// errors come back as `{"error": ...}` and the connection stays open.
-async fn ws(State(st): State<AppState>, upgrade: WebSocketUpgrade) -> Response {
+async fn ws(
+    State(st): State<AppState>,
+    upgrade: std::result::Result<
+        WebSocketUpgrade,
+        axum::extract::ws::rejection::WebSocketUpgradeRejection,
+    >,
+) -> Response {
     st.metrics.request("ws");
+    let upgrade = match upgrade {
+        Ok(u) => u,
+        Err(e) => {
+            let status = e.status().as_u16();
+            st.metrics.error("ws", status);
+            return ApiError::new(
+                if (400..500).contains(&status) {
+                    status
+                } else {
+                    400
+                },
+                "not_a_websocket",
+                format!("GET /v1/ws needs a WebSocket upgrade: {}", e.body_text()),
+            )
+            .into_response();
+        }
+    };
     let max = 1usize << 24;
     upgrade
         .max_message_size(max)

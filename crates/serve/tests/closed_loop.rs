@@ -53,7 +53,15 @@ fn http_episodes_match_in_process_eval() {
     let server_model = common::model();
     let server = common::Running::start(server_model, parts, common::config(sim));
     let eps = adanav_sim::read_episodes(&episodes).unwrap().episodes;
-    let run = run_sim_robots(&server.client(), eps, sim, 2, FrameCodec::Png, |_, _| Ok(())).unwrap();
+    let run = run_sim_robots(
+        &server.client(),
+        eps,
+        sim,
+        2,
+        FrameCodec::Png,
+        |_, _| Ok(()),
+    )
+    .unwrap();
     let mut got: Vec<EpisodeRecord> = run.records.into_iter().map(untimed).collect();
     got.sort_by(|a, b| a.episode_id.cmp(&b.episode_id));
 

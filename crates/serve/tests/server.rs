@@ -21,6 +21,17 @@ use rand::{Rng, SeedableRng};
 
 /// Raw requests: any method, path, content type and body; returns (status, body).
 fn raw(url: &str, method: &str, path: &str, ctype: Option<&str>, body: &[u8]) -> (u16, String) {
+    try_raw(url, method, path, ctype, body).unwrap_or_else(|e| panic!("{method} {path}: {e}"))
+}
+
+/// [`raw`], with the transport error instead of a panic.
+fn try_raw(
+    url: &str,
+    method: &str,
+    path: &str,
+    ctype: Option<&str>,
+    body: &[u8],
+) -> Result<(u16, String), ureq::Error> {
     let agent: ureq::Agent = ureq::Agent::config_builder()
         .http_status_as_error(false)
         .timeout_global(Some(Duration::from_secs(60)))
@@ -38,10 +49,10 @@ fn raw(url: &str, method: &str, path: &str, ctype: Option<&str>, body: &[u8]) ->
             r.send(body)
         }
     };
-    let mut resp = resp.unwrap_or_else(|e| panic!("{method} {path}: {e}"));
+    let mut resp = resp?;
     let status = resp.status().as_u16();
     let text = resp.body_mut().read_to_string().unwrap_or_default();
-    (status, text)
+    Ok((status, text))
 }
 
 fn is_json_error(text: &str) -> bool {
@@ -69,7 +80,11 @@ fn png_header(w: u32, h: u32) -> Vec<u8> {
         for &b in data {
             c ^= b as u32;
             for _ in 0..8 {
-                c = if c & 1 != 0 { 0xedb8_8320 ^ (c >> 1) } else { c >> 1 };
+                c = if c & 1 != 0 {
+                    0xedb8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
             }
         }
         !c
@@ -102,20 +117,105 @@ fn bad_input_gets_a_json_4xx_and_the_server_keeps_serving() {
     let jpeg = encode_jpeg(&common::frame(300, 200, 2), 90).unwrap();
     let step = format!("/v1/sessions/{good}/step");
     let cases: Vec<(&str, String, Option<&str>, Vec<u8>, u16)> = vec![
-        ("not an image", step.clone(), Some("image/png"), b"hello there".to_vec(), 415),
-        ("truncated JPEG", step.clone(), Some("image/jpeg"), jpeg[..jpeg.len() / 2].to_vec(), 400),
-        ("0x0 image", step.clone(), Some("image/png"), png_header(0, 0), 400),
-        ("20000x20000 image", step.clone(), Some("image/png"), png_header(20000, 20000), 413),
-        ("body over the limit", step.clone(), Some("image/png"), vec![7u8; (1 << 20) + 10], 413),
-        ("empty body", step.clone(), Some("image/png"), Vec::new(), 400),
-        ("malformed JSON", "/v1/sessions".into(), Some("application/json"), b"{\"instruction\": ".to_vec(), 400),
-        ("unknown field", "/v1/sessions".into(), Some("application/json"), br#"{"instruction":"go","x":1}"#.to_vec(), 400),
-        ("empty instruction", "/v1/sessions".into(), Some("application/json"), br#"{"instruction":"  "}"#.to_vec(), 400),
-        ("unknown session", "/v1/sessions/0123abc/step".into(), Some("image/png"), png.clone(), 404),
-        ("path traversal", "/v1/sessions/..%2F..%2Fetc%2Fpasswd/step".into(), Some("image/png"), png.clone(), 404),
-        ("multipart without image", step.clone(), Some("multipart/form-data; boundary=XX"), b"--XX\r\nContent-Disposition: form-data; name=\"other\"\r\n\r\nabc\r\n--XX--\r\n".to_vec(), 400),
-        ("broken multipart", step.clone(), Some("multipart/form-data; boundary=XX"), b"--XX\r\ngarbage".to_vec(), 400),
-        ("eval_vln without multipart", "/eval_vln".into(), Some("application/json"), b"{}".to_vec(), 400),
+        (
+            "not an image",
+            step.clone(),
+            Some("image/png"),
+            b"hello there".to_vec(),
+            415,
+        ),
+        (
+            "truncated JPEG",
+            step.clone(),
+            Some("image/jpeg"),
+            jpeg[..jpeg.len() / 2].to_vec(),
+            400,
+        ),
+        (
+            "0x0 image",
+            step.clone(),
+            Some("image/png"),
+            png_header(0, 0),
+            400,
+        ),
+        (
+            "20000x20000 image",
+            step.clone(),
+            Some("image/png"),
+            png_header(20000, 20000),
+            413,
+        ),
+        (
+            "body over the limit",
+            step.clone(),
+            Some("image/png"),
+            vec![7u8; (1 << 20) + 10],
+            413,
+        ),
+        (
+            "empty body",
+            step.clone(),
+            Some("image/png"),
+            Vec::new(),
+            400,
+        ),
+        (
+            "malformed JSON",
+            "/v1/sessions".into(),
+            Some("application/json"),
+            b"{\"instruction\": ".to_vec(),
+            400,
+        ),
+        (
+            "unknown field",
+            "/v1/sessions".into(),
+            Some("application/json"),
+            br#"{"instruction":"go","x":1}"#.to_vec(),
+            400,
+        ),
+        (
+            "empty instruction",
+            "/v1/sessions".into(),
+            Some("application/json"),
+            br#"{"instruction":"  "}"#.to_vec(),
+            400,
+        ),
+        (
+            "unknown session",
+            "/v1/sessions/0123abc/step".into(),
+            Some("image/png"),
+            png.clone(),
+            404,
+        ),
+        (
+            "path traversal",
+            "/v1/sessions/..%2F..%2Fetc%2Fpasswd/step".into(),
+            Some("image/png"),
+            png.clone(),
+            404,
+        ),
+        (
+            "multipart without image",
+            step.clone(),
+            Some("multipart/form-data; boundary=XX"),
+            b"--XX\r\nContent-Disposition: form-data; name=\"other\"\r\n\r\nabc\r\n--XX--\r\n"
+                .to_vec(),
+            400,
+        ),
+        (
+            "broken multipart",
+            step.clone(),
+            Some("multipart/form-data; boundary=XX"),
+            b"--XX\r\ngarbage".to_vec(),
+            400,
+        ),
+        (
+            "eval_vln without multipart",
+            "/eval_vln".into(),
+            Some("application/json"),
+            b"{}".to_vec(),
+            400,
+        ),
     ];
     for (what, path, ctype, body, want) in cases {
         let (s, text) = raw(&url, "POST", &path, ctype, &body);
@@ -142,14 +242,19 @@ fn bad_input_gets_a_json_4xx_and_the_server_keeps_serving() {
     let r = c.step(&short.session_id, &png, "image/png").unwrap();
     assert!(r.done);
     match c.step(&short.session_id, &png, "image/png") {
-        Err(ServeError::Api { status: 409, code, .. }) => assert_eq!(code, "session_finished"),
+        Err(ServeError::Api {
+            status: 409, code, ..
+        }) => assert_eq!(code, "session_finished"),
         other => panic!("expected 409, got {other:?}"),
     }
     let st = c.state(&short.session_id).unwrap();
     assert!(st.finished.is_some() && st.steps == 1 && st.entropies.len() == 1);
     // Deleted sessions are unknown.
     c.delete(&short.session_id).unwrap();
-    assert!(matches!(c.state(&short.session_id), Err(ServeError::Api { status: 404, .. })));
+    assert!(matches!(
+        c.state(&short.session_id),
+        Err(ServeError::Api { status: 404, .. })
+    ));
     assert_eq!(server.server.as_ref().unwrap().metrics.server_errors(), 0);
 }
 
@@ -184,7 +289,7 @@ fn fuzzed_requests_never_crash_the_server_or_get_a_5xx() {
         Some("text/plain"),
     ];
     let t0 = std::time::Instant::now();
-    let mut n = 0;
+    let (mut n, mut broken) = (0, 0);
     while n < 400 && t0.elapsed() < Duration::from_secs(90) {
         n += 1;
         let path = &paths[rng.random_range(0..paths.len())];
@@ -216,15 +321,38 @@ fn fuzzed_requests_never_crash_the_server_or_get_a_5xx() {
         if rng.random_range(0..20) == 0 {
             body = vec![0u8; (1 << 20) + 1];
         }
-        let (s, text) = raw(&url, method, path, ctype, &body);
-        assert!(s < 500, "{method} {path} {ctype:?} ({} bytes) -> {s}: {text}", body.len());
+        let (s, text) = match try_raw(&url, method, path, ctype, &body) {
+            Ok(r) => r,
+            Err(e) => {
+                // A server may answer (404, 413) and close before reading a large body:
+                // the client then sees a broken pipe. The server must still be up.
+                assert_eq!(raw(&url, "GET", "/healthz", None, b"").0, 200, "after {e}");
+                broken += 1;
+                continue;
+            }
+        };
+        assert!(
+            s < 500,
+            "{method} {path} {ctype:?} ({} bytes) -> {s}: {text}",
+            body.len()
+        );
         if s >= 400 {
             assert!(is_json_error(&text), "{method} {path} -> {s}: {text}");
         }
     }
+    assert!(
+        broken < n / 10,
+        "{broken} of {n} requests lost their connection"
+    );
     // Still serving.
     let other = create(&url, "walk to the bed");
-    let (s, text) = raw(&url, "POST", &format!("/v1/sessions/{other}/step"), Some("image/png"), &png);
+    let (s, text) = raw(
+        &url,
+        "POST",
+        &format!("/v1/sessions/{other}/step"),
+        Some("image/png"),
+        &png,
+    );
     assert_eq!(s, 200, "{text}");
     assert_eq!(server.server.as_ref().unwrap().metrics.server_errors(), 0);
 }
@@ -318,7 +446,12 @@ fn a_backend_failure_fails_only_its_session() {
     let t1 = std::thread::spawn(move || c1.step(&b, &p1, "image/png"));
     let t2 = std::thread::spawn(move || c2.step(&g, &p2, "image/png"));
     match t1.join().unwrap() {
-        Err(ServeError::Api { status: 502, code, message, .. }) => {
+        Err(ServeError::Api {
+            status: 502,
+            code,
+            message,
+            ..
+        }) => {
             assert_eq!(code, "backend_failed");
             assert!(message.contains("connection refused"), "{message}");
         }
@@ -329,7 +462,10 @@ fn a_backend_failure_fails_only_its_session() {
     for _ in 0..3 {
         c.step(&good.session_id, &png, "image/png").unwrap();
     }
-    assert_eq!(c.state(&bad.session_id).unwrap().finished.as_deref(), Some("failed"));
+    assert_eq!(
+        c.state(&bad.session_id).unwrap().finished.as_deref(),
+        Some("failed")
+    );
 }
 
 #[test]
@@ -365,9 +501,18 @@ fn concurrent_sessions_share_batched_rounds() {
             .parse()
             .unwrap()
     };
-    let (rounds, decisions) = (value("adanav_decision_rounds_total"), value("adanav_decisions_total"));
-    assert!(decisions >= 6.0 && decisions / rounds > 1.5, "{decisions} decisions in {rounds} rounds");
-    assert!(text.contains("adanav_step_latency_seconds_count 24"), "{text}");
+    let (rounds, decisions) = (
+        value("adanav_decision_rounds_total"),
+        value("adanav_decisions_total"),
+    );
+    assert!(
+        decisions >= 6.0 && decisions / rounds > 1.5,
+        "{decisions} decisions in {rounds} rounds"
+    );
+    assert!(
+        text.contains("adanav_step_latency_seconds_count 24"),
+        "{text}"
+    );
     assert!(text.contains("adanav_sessions_created_total 6"));
 }
 
@@ -385,11 +530,28 @@ fn the_bearer_token_guards_every_endpoint_but_healthz() {
         assert_eq!(s, 401, "{path}");
         assert!(is_json_error(&text));
     }
-    let (s, _) = raw(&server.url, "POST", "/v1/sessions", Some("application/json"), br#"{"instruction":"go"}"#);
+    let (s, _) = raw(
+        &server.url,
+        "POST",
+        "/v1/sessions",
+        Some("application/json"),
+        br#"{"instruction":"go"}"#,
+    );
     assert_eq!(s, 401);
-    let wrong = adanav_serve::client::NavClient::new(&server.url, Some("s3creT".into()), Duration::from_secs(5));
-    assert!(matches!(wrong.info(), Err(ServeError::Api { status: 401, .. })));
-    let right = adanav_serve::client::NavClient::new(&server.url, Some("s3cret".into()), Duration::from_secs(5));
+    let wrong = adanav_serve::client::NavClient::new(
+        &server.url,
+        Some("s3creT".into()),
+        Duration::from_secs(5),
+    );
+    assert!(matches!(
+        wrong.info(),
+        Err(ServeError::Api { status: 401, .. })
+    ));
+    let right = adanav_serve::client::NavClient::new(
+        &server.url,
+        Some("s3cret".into()),
+        Duration::from_secs(5),
+    );
     assert_eq!(right.info().unwrap().frame_width, sim.camera.width);
 }
 
@@ -426,19 +588,51 @@ fn eval_vln_speaks_streamvln_and_the_websocket_streams_decisions() {
         let mut m = b"--B\r\nContent-Disposition: form-data; name=\"image\"; filename=\"rgb.png\"\r\nContent-Type: image/png\r\n\r\n".to_vec();
         m.extend(&png);
         m.extend(b"\r\n--B\r\nContent-Disposition: form-data; name=\"depth\"; filename=\"d.png\"\r\n\r\nxx\r\n");
-        m.extend(format!("--B\r\nContent-Disposition: form-data; name=\"json\"\r\n\r\n{json}\r\n--B--\r\n").as_bytes());
+        m.extend(
+            format!(
+                "--B\r\nContent-Disposition: form-data; name=\"json\"\r\n\r\n{json}\r\n--B--\r\n"
+            )
+            .as_bytes(),
+        );
         m
     };
     let ct = Some("multipart/form-data; boundary=B");
-    let (s, text) = raw(&url, "POST", "/eval_vln", ct, &multipart(r#"{"reset": false}"#));
+    let (s, text) = raw(
+        &url,
+        "POST",
+        "/eval_vln",
+        ct,
+        &multipart(r#"{"reset": false}"#),
+    );
     assert_eq!(s, 400, "no episode yet and no instruction: {text}");
-    let (s, text) = raw(&url, "POST", "/eval_vln", ct, &multipart(r#"{"reset": true, "instruction": "walk to the door"}"#));
+    let (s, text) = raw(
+        &url,
+        "POST",
+        "/eval_vln",
+        ct,
+        &multipart(r#"{"reset": true, "instruction": "walk to the door"}"#),
+    );
     assert_eq!(s, 200, "{text}");
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
     let actions = v["action"].as_array().unwrap();
-    assert!(!actions.is_empty() && actions.iter().all(|a| (0..=3).contains(&a.as_u64().unwrap())), "{text}");
-    let (s, _) = raw(&url, "POST", "/eval_vln", ct, &multipart(r#"{"reset": false}"#));
-    assert!(s == 200 || s == 409, "continues the episode (or it stopped)");
+    assert!(
+        !actions.is_empty()
+            && actions
+                .iter()
+                .all(|a| (0..=3).contains(&a.as_u64().unwrap())),
+        "{text}"
+    );
+    let (s, _) = raw(
+        &url,
+        "POST",
+        "/eval_vln",
+        ct,
+        &multipart(r#"{"reset": false}"#),
+    );
+    assert!(
+        s == 200 || s == 409,
+        "continues the episode (or it stopped)"
+    );
 
     // The WebSocket: a session per connection, frames in, decisions out, errors in-band.
     let ws_url = format!("{}/v1/ws", url.replace("http://", "ws://"));
@@ -449,8 +643,12 @@ fn eval_vln_speaks_streamvln_and_the_websocket_streams_decisions() {
         use tokio_tungstenite::tungstenite::Message;
         let (mut ws, _) = tokio_tungstenite::connect_async(ws_url).await.unwrap();
         ws.send(Message::binary(png.clone())).await.unwrap();
-        ws.send(Message::text(r#"{"instruction": "walk to the door"}"#)).await.unwrap();
-        ws.send(Message::binary(b"not an image".to_vec())).await.unwrap();
+        ws.send(Message::text(r#"{"instruction": "walk to the door"}"#))
+            .await
+            .unwrap();
+        ws.send(Message::binary(b"not an image".to_vec()))
+            .await
+            .unwrap();
         for _ in 0..3 {
             ws.send(Message::binary(png.clone())).await.unwrap();
         }
@@ -467,7 +665,11 @@ fn eval_vln_speaks_streamvln_and_the_websocket_streams_decisions() {
     assert!(replies[1].contains("session_id"), "{}", replies[1]);
     assert!(replies[2].contains("unsupported_image"), "{}", replies[2]);
     let first: StepReply = serde_json::from_str(&replies[3]).unwrap();
-    assert!(first.decision && first.reasoning.is_some(), "always reasons: {}", replies[3]);
+    assert!(
+        first.decision && first.reasoning.is_some(),
+        "always reasons: {}",
+        replies[3]
+    );
 }
 
 #[test]

@@ -91,7 +91,12 @@ impl Running {
             .build()
             .unwrap();
         let server = rt
-            .block_on(adanav_serve::start(model, parts, cfg, std::future::pending()))
+            .block_on(adanav_serve::start(
+                model,
+                parts,
+                cfg,
+                std::future::pending(),
+            ))
             .unwrap();
         let url = format!("http://{}", server.addr);
         Running {
