@@ -114,6 +114,17 @@ fn main() -> ExitCode {
 }
 
 #[cfg(test)]
+mod cli_definition {
+    /// Clap's own consistency checks over every subcommand (two flags with one name, e.g.
+    /// flattened flag groups, would otherwise panic only when that subcommand is used).
+    #[test]
+    fn every_subcommand_definition_is_consistent() {
+        use clap::CommandFactory;
+        super::Cli::command().debug_assert();
+    }
+}
+
+#[cfg(test)]
 mod committed_configs {
     //! Every config file under `configs/` and `experiments/configs/` parses into its type (a
     //! typo in a committed config would otherwise surface only when its long run starts).

@@ -19,7 +19,6 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use adanav::{ActRequest, AgentEpisode, CoreError, Deciding, EpisodeStart, NavModel};
-use adanav_eval::ReasoningMode;
 use adanav_model::eval::AgentParts;
 use adanav_model::RgbFrame;
 use adanav_sim::{Action, Pose};
@@ -509,7 +508,7 @@ impl<M: NavModel<Obs = RgbFrame>> Engine<M> {
         let mut out = Vec::new();
         while let Some((action, call)) = s.episode.next_primitive() {
             if let Some(m) = call.as_ref().and_then(|c| c.mode) {
-                self.metrics.reasoning(mode_name(m));
+                self.metrics.reasoning(m.name());
             }
             // The server does not know the robot's pose: the record keeps the decisions.
             s.episode.record_step(
@@ -552,8 +551,4 @@ impl<M: NavModel<Obs = RgbFrame>> Engine<M> {
         }
         Ok(out)
     }
-}
-
-fn mode_name(m: ReasoningMode) -> &'static str {
-    m.name()
 }

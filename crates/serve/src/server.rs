@@ -75,6 +75,8 @@ struct AppState {
     /// Turns true at shutdown: WebSocket connections (which graceful shutdown does not
     /// wait for) close after their current frame.
     stopping: tokio::sync::watch::Receiver<bool>,
+    /// The body limit, also the largest WebSocket message.
+    max_body: usize,
 }
 
 impl AppState {
@@ -186,6 +188,7 @@ where
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let state = AppState {
         stopping: stop_rx,
+        max_body: cfg.max_body_bytes,
         tx,
         metrics: metrics.clone(),
         info: Arc::new(info),
@@ -575,9 +578,10 @@ async fn ws(
             .into_response();
         }
     };
-    let max = 1usize << 24;
+    let max = st.max_body;
     upgrade
         .max_message_size(max)
+        .max_frame_size(max)
         .on_upgrade(move |socket| serve_ws(st, socket))
 }
 

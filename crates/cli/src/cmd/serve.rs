@@ -18,6 +18,39 @@ use adanav_serve::{EngineConfig, ServeConfig};
 use super::eval::{trigger_from_flags, ModelArg, ModesArg, DEFAULT_CHECKPOINT};
 use super::openai_args::{sim_config, OpenAiArgs};
 
+/// The `--model openai` flags of `adanav eval`, except that the backend's key is
+/// `--backend-api-key-env` (`--api-key-env` is the server's own token here).
+#[derive(clap::Args, Debug, Clone)]
+pub struct BackendFlags {
+    /// Server base URL ending in /v1 (repeat for round-robin over several servers).
+    #[arg(long = "base-url")]
+    pub base_url: Vec<String>,
+    /// Served model name.
+    #[arg(long = "model-name")]
+    pub model_name: Option<String>,
+    /// Environment variable holding the VLM server's API key.
+    #[arg(long = "backend-api-key-env")]
+    pub backend_api_key_env: Option<String>,
+    /// Backend config (TOML; defaults: configs/openai.toml): timeouts, retries, backoff.
+    #[arg(long = "openai-config")]
+    pub openai_config: Option<PathBuf>,
+    /// top_logprobs per action token (overrides the config).
+    #[arg(long = "top-logprobs", allow_hyphen_values = true)]
+    pub top_logprobs: Option<i32>,
+}
+
+impl BackendFlags {
+    fn args(&self) -> OpenAiArgs {
+        OpenAiArgs {
+            base_url: self.base_url.clone(),
+            model_name: self.model_name.clone(),
+            api_key_env: self.backend_api_key_env.clone(),
+            openai_config: self.openai_config.clone(),
+            top_logprobs: self.top_logprobs,
+        }
+    }
+}
+
 /// The model and trigger flags (those of `adanav eval`).
 #[derive(clap::Args, Debug, Clone)]
 pub struct ModelFlags {
@@ -25,7 +58,7 @@ pub struct ModelFlags {
     #[arg(long, value_enum, default_value = "embedded")]
     pub model: ModelArg,
     #[command(flatten)]
-    pub openai: OpenAiArgs,
+    pub openai: BackendFlags,
     /// Embedded-model checkpoint directory.
     #[arg(long, default_value = DEFAULT_CHECKPOINT)]
     pub checkpoint: PathBuf,
@@ -87,7 +120,7 @@ impl ModelFlags {
                 if self.instruction_spans {
                     bail!("--instruction-spans needs --model embedded");
                 }
-                let cfg = self.openai.resolve()?;
+                let cfg = self.openai.args().resolve()?;
                 let sim = sim_config(&cfg);
                 let fallback = cfg.parser.fallback.action();
                 let m =
@@ -233,4 +266,39 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     rt.block_on(server.wait()).context("serving")?;
     eprintln!("adanav serve: stopped");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Flags {
+        #[command(flatten)]
+        server: super::ServerFlags,
+        #[command(flatten)]
+        model: super::ModelFlags,
+    }
+
+    #[test]
+    fn the_server_binds_loopback_unless_told_otherwise() {
+        let f = Flags::parse_from(["serve"]);
+        assert!(f.server.listen.ip().is_loopback(), "{}", f.server.listen);
+        assert!(f.server.api_key_env.is_none());
+        let f = Flags::parse_from([
+            "serve",
+            "--listen",
+            "0.0.0.0:9000",
+            "--api-key-env",
+            "TOKEN",
+            "--backend-api-key-env",
+            "VLM_KEY",
+        ]);
+        assert_eq!(f.server.listen.port(), 9000);
+        assert_eq!(f.server.api_key_env.as_deref(), Some("TOKEN"));
+        assert_eq!(
+            f.model.openai.args().api_key_env.as_deref(),
+            Some("VLM_KEY")
+        );
+    }
 }
