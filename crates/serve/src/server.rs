@@ -51,16 +51,10 @@ pub struct ServeConfig {
 /// Default body limit: a few MB, room for a large JPEG.
 pub const DEFAULT_MAX_BODY: usize = 4 << 20;
 
-impl ApiError {
+impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let status = StatusCode::from_u16(self.status).unwrap_or(StatusCode::BAD_REQUEST);
         (status, axum::Json(self.body())).into_response()
-    }
-}
-
-impl IntoResponse for ApiError {
-    fn into_response(self) -> Response {
-        ApiError::into_response(self)
     }
 }
 

@@ -136,7 +136,7 @@ fn play(
         },
     })?;
     let clock = Instant::now();
-    let mut obs = env.reset()?;
+    let obs = env.reset()?;
     let pose = env.pose();
     let mut record = EpisodeRecord {
         episode_id: id.clone(),
@@ -147,7 +147,27 @@ fn play(
     };
     let mut lat = Vec::new();
     let sid = created.session_id;
-    let result: Result<()> = (|| loop {
+    let result = drive(client, &sid, &mut env, obs, codec, &mut record, &mut lat);
+    // A session that ended by its own rule is kept by the server until it expires; delete
+    // it either way so that the server's slots stay free.
+    let _ = client.delete(&sid);
+    result?;
+    record.wall_ms = clock.elapsed().as_secs_f64() * 1e3;
+    Ok((record, lat))
+}
+
+/// Steps `env` with the server's primitives until the episode ends.
+fn drive(
+    client: &NavClient,
+    sid: &str,
+    env: &mut adanav_model::SimEnv,
+    mut obs: adanav_model::RgbFrame,
+    codec: FrameCodec,
+    record: &mut EpisodeRecord,
+    lat: &mut Vec<f64>,
+) -> Result<()> {
+    let id = env.episode_id().to_string();
+    loop {
         let (bytes, ctype) = match codec {
             FrameCodec::Png => (encode_png(&obs), "image/png"),
             FrameCodec::Jpeg(q) => (encode_jpeg(&obs, q), "image/jpeg"),
@@ -157,7 +177,7 @@ fn play(
             problem: format!("encoding the frame of episode {id}: {e}"),
         })?;
         let t = Instant::now();
-        let reply = client.step(&sid, &bytes, ctype)?;
+        let reply = client.step(sid, &bytes, ctype)?;
         lat.push(t.elapsed().as_secs_f64() * 1e3);
         let action = reply.primitive().ok_or_else(|| ServeError::Http {
             url: client.base().to_string(),
@@ -167,7 +187,7 @@ fn play(
         obs = o;
         let call = reply.model_call();
         adanav::push_step(
-            &mut record,
+            record,
             action,
             call.as_ref(),
             env.pose(),
@@ -176,13 +196,7 @@ fn play(
         if done || reply.done {
             return Ok(());
         }
-    })();
-    // A session that ended by its own rule is kept by the server until it expires; delete
-    // it either way so that the server's slots stay free.
-    let _ = client.delete(&sid);
-    result?;
-    record.wall_ms = clock.elapsed().as_secs_f64() * 1e3;
-    Ok((record, lat))
+    }
 }
 
 /// The `q`-quantile of `v` (nearest rank; 0 for an empty slice).
