@@ -29,27 +29,29 @@ async fn peer(frame: Vec<u8>) -> (String, Arc<Mutex<Vec<Value>>>) {
         let ws = tokio_tungstenite::accept_async(stream).await.unwrap();
         let (mut tx, mut rx) = ws.split();
         let data = base64::engine::general_purpose::STANDARD.encode(&frame);
-        let mut topic: Option<String> = None;
+        let topic: Arc<Mutex<Option<String>>> = Arc::default();
+        // Reading runs apart from publishing, so a robot that does not read its socket
+        // while it moves (a full TCP buffer) never delays what it sends from being seen.
+        let t = topic.clone();
+        tokio::spawn(async move {
+            while let Some(Ok(Message::Text(text))) = rx.next().await {
+                let v: Value = serde_json::from_str(&text).unwrap();
+                if v["op"] == "subscribe" {
+                    *t.lock().unwrap() = v["topic"].as_str().map(str::to_string);
+                }
+                seen.lock().unwrap().push(v);
+            }
+        });
         let mut tick = tokio::time::interval(Duration::from_millis(20));
         loop {
-            tokio::select! {
-                m = rx.next() => {
-                    let Some(Ok(Message::Text(t))) = m else { break };
-                    let v: Value = serde_json::from_str(&t).unwrap();
-                    if v["op"] == "subscribe" {
-                        topic = v["topic"].as_str().map(str::to_string);
-                    }
-                    seen.lock().unwrap().push(v);
-                }
-                _ = tick.tick() => {
-                    if let Some(t) = &topic {
-                        let msg = json!({"op": "publish", "topic": t, "msg": {
-                            "header": {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": "camera"},
-                            "format": "jpeg", "data": data}});
-                        if tx.send(Message::text(msg.to_string())).await.is_err() {
-                            break;
-                        }
-                    }
+            tick.tick().await;
+            let name = topic.lock().unwrap().clone();
+            if let Some(name) = name {
+                let msg = json!({"op": "publish", "topic": name, "msg": {
+                    "header": {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": "camera"},
+                    "format": "jpeg", "data": data}});
+                if tx.send(Message::text(msg.to_string())).await.is_err() {
+                    break;
                 }
             }
         }
