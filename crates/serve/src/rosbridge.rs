@@ -159,8 +159,12 @@ impl Rosbridge {
         }
     }
 
-    /// Closes the connection.
+    /// Closes the connection with the close handshake, reading until the peer answers
+    /// (at most 1 s): a socket closed with unread data (camera frames keep arriving) is
+    /// reset, and a reset peer drops what it has not read yet, such as the final halt.
     pub async fn close(mut self) {
         let _ = self.ws.close(None).await;
+        let drain = async { while let Some(Ok(_)) = self.ws.next().await {} };
+        let _ = tokio::time::timeout(std::time::Duration::from_secs(1), drain).await;
     }
 }

@@ -41,6 +41,7 @@ async fn peer(frame: Vec<u8>) -> (String, Arc<Mutex<Vec<Value>>>) {
                 }
                 seen.lock().unwrap().push(v);
             }
+            seen.lock().unwrap().push(json!({"op": "_closed"}));
         });
         let mut tick = tokio::time::interval(Duration::from_millis(20));
         loop {
@@ -75,6 +76,18 @@ fn robot_config(max_steps: u32, stamped: bool, forward_step: f64) -> RobotConfig
         turn_angle_deg: 15.0,
         max_steps: Some(max_steps),
     }
+}
+
+/// What the peer saw, once the robot closed the connection (at most 20 s).
+fn after_close(ops: &Mutex<Vec<Value>>) -> Vec<Value> {
+    for _ in 0..1000 {
+        let v = ops.lock().unwrap().clone();
+        if v.last().is_some_and(|l| l["op"] == "_closed") {
+            return v;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    panic!("the robot never closed the connection");
 }
 
 fn published(ops: &[Value], topic: &str) -> Vec<Value> {
@@ -113,8 +126,6 @@ fn the_robot_follows_the_server_through_rosbridge() {
             std::future::pending(),
         )
         .await;
-        // The peer handles the last messages after the robot closed.
-        tokio::time::sleep(Duration::from_millis(200)).await;
         (run, ops)
     });
     let run = run.unwrap();
@@ -123,7 +134,7 @@ fn the_robot_follows_the_server_through_rosbridge() {
         "{run:?}"
     );
     assert!(run.steps >= 1 && run.steps <= 5);
-    let ops = ops.lock().unwrap().clone();
+    let ops = after_close(&ops);
     let advertised: Vec<(&str, &str)> = ops
         .iter()
         .filter(|v| v["op"] == "advertise")
@@ -153,7 +164,11 @@ fn the_robot_follows_the_server_through_rosbridge() {
     );
     let cmds = published(&ops, "/cmd_vel");
     assert!(cmds.iter().any(|t| !is_zero(t)), "the robot moved");
-    assert!(is_zero(cmds.last().unwrap()), "the robot ends halted");
+    assert!(
+        is_zero(cmds.last().unwrap()),
+        "the robot ends halted: {:?}",
+        &ops[ops.len().saturating_sub(4)..]
+    );
 }
 
 #[test]
@@ -175,9 +190,8 @@ fn the_robot_halts_when_the_server_is_lost() {
     std::thread::sleep(Duration::from_millis(400));
     server.shutdown();
     let run = rt.block_on(handle).unwrap();
-    std::thread::sleep(Duration::from_millis(200));
     assert!(run.is_err(), "a lost server is an error: {run:?}");
-    let ops = ops.lock().unwrap().clone();
+    let ops = after_close(&ops);
     let cmds = published(&ops, "/cmd_vel");
     let last = cmds.last().unwrap();
     assert!(
@@ -201,11 +215,10 @@ fn the_robot_halts_on_the_stop_signal() {
         cfg.angular_speed = 0.5;
         let stop = tokio::time::sleep(Duration::from_millis(300));
         let run = run_robot(client, &url, &cfg, stop).await;
-        tokio::time::sleep(Duration::from_millis(200)).await;
         (run, ops)
     });
     assert_eq!(run.unwrap().end, RobotEnd::Interrupted);
-    let ops = ops.lock().unwrap().clone();
+    let ops = after_close(&ops);
     let cmds = published(&ops, "/cmd_vel");
     assert!(is_zero(cmds.last().unwrap()));
 }
