@@ -116,7 +116,9 @@ fn bad_input_gets_a_json_4xx_and_the_server_keeps_serving() {
     let png = encode_png(&common::frame(w, h, 1)).unwrap();
     let jpeg = encode_jpeg(&common::frame(300, 200, 2), 90).unwrap();
     let step = format!("/v1/sessions/{good}/step");
-    let cases: Vec<(&str, String, Option<&str>, Vec<u8>, u16)> = vec![
+    // (what, path, content type, body, expected status)
+    type Case<'a> = (&'a str, String, Option<&'a str>, Vec<u8>, u16);
+    let cases: Vec<Case<'_>> = vec![
         (
             "not an image",
             step.clone(),
