@@ -1,7 +1,8 @@
 //! `adanav bench-serve`: the navigation server under 1, 10 and 100 simulated robots on
 //! loopback (steps/s, p50 / p99 step latency as the robots see it, errors), against the
 //! in-process agent loop of `adanav eval --batch N` over the same episodes in the same
-//! run (the model, trigger and seed of both are the same flags). Bounded: each row plays
+//! run, before and after the server's rows (the model, trigger and seed of both are the
+//! same flags). Bounded: each row plays
 //! `--episodes-per-robot` episodes per robot (at least `--min-episodes`).
 
 use std::path::PathBuf;
@@ -147,6 +148,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     rt.block_on(server.shutdown())
         .context("stopping the server")?;
+    // The baseline again: on a shared machine the load drifts during a run, so the ratio
+    // is taken against the mean of the runs before and after the server's.
+    eprintln!("baseline again, after the server's rows");
+    let (b2_steps, b2_wall) = baseline(&args.model, base_eps, args.baseline_batch)?;
+    let base_rate2 = b2_steps as f64 / b2_wall.max(1e-9);
+    let base_mean = 0.5 * (base_rate + base_rate2);
 
     println!("| robots | episodes | env steps | wall s | steps/s | p50 ms | p99 ms | errors |");
     println!("|---:|---:|---:|---:|---:|---:|---:|---:|");
@@ -164,24 +171,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     println!(
-        "in-process agent loop (adanav eval --batch {}), {} episodes: {} env steps in {:.2} s = {:.0} steps/s",
+        "in-process agent loop (adanav eval --batch {}), {} episodes: {} env steps in {:.2} s = {:.0} steps/s before, {:.2} s = {:.0} steps/s after the server's rows",
         args.baseline_batch,
         base_eps.len(),
         b_steps,
         b_wall,
-        base_rate
+        base_rate,
+        b2_wall,
+        base_rate2
     );
     if let Some(r) = rows.iter().find(|r| r.robots == most) {
         println!(
-            "{} robots over HTTP / in-process: {:.0} %",
+            "{} robots over HTTP / in-process (mean of before and after): {:.0} %",
             most,
-            100.0 * r.steps_per_s / base_rate.max(1e-9)
+            100.0 * r.steps_per_s / base_mean.max(1e-9)
         );
     }
     if let Some(p) = &args.json {
         let json = serde_json::json!({
             "rows": rows,
-            "baseline": {"batch": args.baseline_batch, "episodes": base_eps.len(), "env_steps": b_steps, "wall_s": b_wall, "steps_per_s": base_rate},
+            "baseline": {"batch": args.baseline_batch, "episodes": base_eps.len(), "env_steps": b_steps, "wall_s": b_wall, "steps_per_s": base_rate, "wall_s_after": b2_wall, "steps_per_s_after": base_rate2},
         });
         std::fs::write(p, serde_json::to_string_pretty(&json)?)
             .with_context(|| format!("writing {}", p.display()))?;
