@@ -44,7 +44,8 @@ pub mod trigger;
 pub mod uar;
 
 pub use agent::{
-    decision_rng, rollout_seed, Agent, DecisionSample, Rollout, StepDecision, StreamStats,
+    decision_rng, push_step, rollout_seed, Agent, AgentEpisode, Deciding, DecisionMark,
+    DecisionSample, ModelCall, Rollout, StepDecision, StreamStats,
 };
 pub use calibrate::{calibrate_tau0, Calibration};
 pub use config::{

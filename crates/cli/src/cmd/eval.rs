@@ -5,7 +5,7 @@
 //! `--reasoning-text oracle` it reasons with the oracle's texts (a diagnostic ceiling,
 //! `adanav_model::oracle_reasoning`).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 use clap::ValueEnum;
@@ -166,26 +166,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     // One process per output directory (its records and checkpoints would mix).
     let _lock = crate::lock::DirLock::acquire(&args.out)?;
-    let mut modes = match (args.modes, args.model) {
+    let modes = match (args.modes, args.model) {
         (Some(m), _) => modes_kind(m),
         (None, ModelArg::Embedded) => args.pairing.modes(),
         (None, ModelArg::Openai) => ModeSetKind::All,
     };
-    let (reasoning, policy) = match args.reasoning.as_str() {
-        "prior" | "learned" | "adanav" => {
-            let (policy, trained_modes) = learned_policy(&args)?;
-            if let Some(m) = trained_modes {
-                modes = m;
-            }
-            (Reasoning::None, Some(policy))
-        }
-        other => {
-            let r: Reasoning = other
-                .parse()
-                .map_err(|e: String| anyhow::anyhow!("--reasoning {e}"))?;
-            (r, None)
-        }
-    };
+    let (reasoning, policy, modes) = trigger_from_flags(
+        &args.reasoning,
+        args.uar.as_deref(),
+        args.calibration.as_deref(),
+        modes,
+        args.prior_units,
+    )?;
     let mut opts = EvalOptions {
         episodes: episodes.clone(),
         gt: args.gt.clone(),
@@ -346,7 +338,7 @@ fn write_json<T: serde::Serialize>(path: &std::path::Path, v: &T) -> anyhow::Res
         .with_context(|| format!("writing {}", path.display()))
 }
 
-fn modes_kind(m: ModesArg) -> ModeSetKind {
+pub(crate) fn modes_kind(m: ModesArg) -> ModeSetKind {
     match m {
         ModesArg::All => ModeSetKind::All,
         ModesArg::Description => ModeSetKind::Single(ReasoningMode::Description),
@@ -356,15 +348,48 @@ fn modes_kind(m: ModesArg) -> ModeSetKind {
     }
 }
 
+/// The trigger of `--reasoning` (with `--uar` / `--calibration`) and the modes, as
+/// `adanav eval` and `adanav serve` take them.
+pub(crate) fn trigger_from_flags(
+    reasoning: &str,
+    uar: Option<&Path>,
+    calibration: Option<&Path>,
+    modes: ModeSetKind,
+    prior_units: PriorUnitsArg,
+) -> anyhow::Result<(Reasoning, Option<LearnedPolicy>, ModeSetKind)> {
+    let mut modes = modes;
+    Ok(match reasoning {
+        "prior" | "learned" | "adanav" => {
+            let (policy, trained_modes) =
+                learned_policy(reasoning, uar, calibration, prior_units)?;
+            if let Some(m) = trained_modes {
+                modes = m;
+            }
+            (Reasoning::None, Some(policy), modes)
+        }
+        other => {
+            let r: Reasoning = other
+                .parse()
+                .map_err(|e: String| anyhow::anyhow!("--reasoning {e}"))?;
+            (r, None, modes)
+        }
+    })
+}
+
 /// The lambda-based trigger of `--reasoning prior|learned|adanav`, and the modes the UAR
 /// block was trained with (which then replace `--modes`).
-fn learned_policy(args: &Args) -> anyhow::Result<(LearnedPolicy, Option<ModeSetKind>)> {
-    let kind = match args.reasoning.as_str() {
+fn learned_policy(
+    reasoning: &str,
+    uar: Option<&Path>,
+    calibration: Option<&Path>,
+    prior_units: PriorUnitsArg,
+) -> anyhow::Result<(LearnedPolicy, Option<ModeSetKind>)> {
+    let kind = match reasoning {
         "prior" => TriggerKind::PriorOnly,
         "learned" => TriggerKind::LearnedOnly,
         _ => TriggerKind::AdaNav,
     };
-    if let Some(dir) = &args.uar {
+    if let Some(dir) = uar {
         let meta = load_meta(dir)
             .with_context(|| format!("reading the training run {}", dir.display()))?
             .with_context(|| {
@@ -391,11 +416,11 @@ fn learned_policy(args: &Args) -> anyhow::Result<(LearnedPolicy, Option<ModeSetK
         };
         return Ok((policy, Some(meta.config.modes)));
     }
-    match (kind, &args.calibration) {
+    match (kind, calibration) {
         (TriggerKind::PriorOnly, Some(p)) => {
             let cal = Calibration::load(p)
                 .with_context(|| format!("reading {} (run adanav calibrate)", p.display()))?;
-            let units = match args.prior_units {
+            let units = match prior_units {
                 PriorUnitsArg::Spread => PriorConfig::in_spreads(),
                 PriorUnitsArg::Nats => PriorConfig::default(),
             };
@@ -418,7 +443,7 @@ fn learned_policy(args: &Args) -> anyhow::Result<(LearnedPolicy, Option<ModeSetK
         }
         _ => bail!(
             "--reasoning {} needs --uar <adanav train run directory>{}",
-            args.reasoning,
+            reasoning,
             if kind == TriggerKind::PriorOnly {
                 " or --calibration <calibration.json>"
             } else {
