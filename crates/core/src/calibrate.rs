@@ -296,6 +296,9 @@ mod tests {
         c.model = Some(a.clone());
         assert!(c.check_model(&a, p).is_ok());
         let e = c.check_model(&b, p).unwrap_err().to_string();
-        assert!(e.contains("runs/base/calibration.json") && e.contains("`model`"), "{e}");
+        assert!(
+            e.contains("runs/base/calibration.json") && e.contains("`model`"),
+            "{e}"
+        );
     }
 }

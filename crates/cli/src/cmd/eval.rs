@@ -360,8 +360,7 @@ pub(crate) fn trigger_from_flags(
     let mut modes = modes;
     Ok(match reasoning {
         "prior" | "learned" | "adanav" => {
-            let (policy, trained_modes) =
-                learned_policy(reasoning, uar, calibration, prior_units)?;
+            let (policy, trained_modes) = learned_policy(reasoning, uar, calibration, prior_units)?;
             if let Some(m) = trained_modes {
                 modes = m;
             }

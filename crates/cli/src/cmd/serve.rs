@@ -16,8 +16,8 @@ use adanav_serve::protocol::SimSettings;
 use adanav_serve::{EngineConfig, ServeConfig};
 
 use super::eval::{modes_kind, trigger_from_flags, ModelArg, ModesArg, PriorUnitsArg};
-use crate::pairing::{spans, Pairing};
 use super::openai_args::{sim_config, OpenAiArgs};
+use crate::pairing::{spans, Pairing};
 
 /// The `--model openai` flags of `adanav eval`, except that the backend's key is
 /// `--backend-api-key-env` (`--api-key-env` is the server's own token here).
