@@ -643,3 +643,63 @@ impl Study {
         cfg
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_training_mix_interleaves_the_two_styles_at_its_share() {
+        let data = tempfile::tempdir().unwrap();
+        let cfg = adanav_sim::dataset::DatasetConfig {
+            train_episodes: 6,
+            val_seen_episodes: 0,
+            val_unseen_episodes: 1,
+            train_houses: 1,
+            val_unseen_houses: 1,
+            ..adanav_sim::dataset::DatasetConfig::default()
+        };
+        adanav_sim::dataset::generate_dataset(&cfg, data.path(), &|_| {}).unwrap();
+        let r2r = adanav_sim::read_episodes(&split_file(data.path(), "r2r", "train")).unwrap();
+        let rxr = adanav_sim::read_episodes(&split_file(data.path(), "rxr", "train")).unwrap();
+        let ids = |v: &[adanav_sim::Episode]| -> Vec<String> {
+            v.iter().map(|e| e.episode_id.0.clone()).collect()
+        };
+        // Share 0: the R2R-style split's first n, unchanged.
+        let only = mixed_train_episodes(data.path(), 4, 0.0).unwrap();
+        assert_eq!(ids(&only), ids(&r2r.episodes[..4]));
+        // Share 1/2 of 6: R2R, RxR, R2R, RxR, ...; each style in its own order, RxR ids
+        // prefixed, instructions those of the RxR-style file.
+        let mix = mixed_train_episodes(data.path(), 6, 0.5).unwrap();
+        let want: Vec<String> = (0..3)
+            .flat_map(|i| {
+                [
+                    r2r.episodes[i].episode_id.0.clone(),
+                    format!("rxr-{}", rxr.episodes[i].episode_id.0),
+                ]
+            })
+            .collect();
+        assert_eq!(ids(&mix), want);
+        assert_eq!(
+            mix[1].instruction.instruction_text,
+            rxr.episodes[0].instruction.instruction_text
+        );
+        // Share 1/3 of 6: every prefix holds floor(len / 3) RxR-style episodes.
+        let third = mixed_train_episodes(data.path(), 6, 1.0 / 3.0).unwrap();
+        for len in 1..=6 {
+            let n = third[..len]
+                .iter()
+                .filter(|e| e.episode_id.0.starts_with("rxr-"))
+                .count();
+            assert_eq!(
+                n,
+                (len as f64 / 3.0 + 1e-9).floor() as usize,
+                "prefix {len}"
+            );
+        }
+        // More than a split holds, or a share outside [0, 1]: errors naming the problem.
+        let e = mixed_train_episodes(data.path(), 20, 0.5).unwrap_err();
+        assert!(format!("{e:#}").contains("train_episodes"), "{e:#}");
+        assert!(mixed_train_episodes(data.path(), 2, 1.5).is_err());
+    }
+}

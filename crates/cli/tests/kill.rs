@@ -1,4 +1,4 @@
-//! Kill tests: `adanav eval` and `adanav pretrain` killed with SIGKILL part way (and a
+//! Kill tests: `adanav eval`, `adanav pretrain` and `adanav train` killed with SIGKILL part way (and a
 //! record torn mid-write), then continued with `--resume`, end with exactly what an
 //! uninterrupted run writes (timings aside): every episode once, no torn line kept, the
 //! same weights bit for bit. A second process on a directory in use is refused.
@@ -214,4 +214,85 @@ fn a_killed_pretraining_resumes_to_the_same_weights() {
         let name = e.unwrap().file_name().to_string_lossy().into_owned();
         assert!(!name.contains(".tmp"), "{name} left behind");
     }
+}
+
+/// `adanav train` of the default model on `episodes`, 8 iterations of one episode x G = 2.
+fn train_cmd(dir: &Path, episodes: &Path, out: &Path, resume: bool) -> Command {
+    let cal = dir.join("calibration.json");
+    std::fs::write(
+        &cal,
+        r#"{"tau0": 0.45, "percentile": 85.0, "episodes": 10, "skipped": 0,
+            "interpolation": "linear", "statistic": "h_score", "spread": 0.03}"#,
+    )
+    .unwrap();
+    let cfg = dir.join("train.toml");
+    std::fs::write(
+        &cfg,
+        "iterations = 8\nepisodes_per_iteration = 1\ngroup_size = 2\ncheckpoint_every = 1\n\
+         modes = { single = \"summary\" }\n[agent]\nmax_steps = 40\n",
+    )
+    .unwrap();
+    let mut c = Command::new(BIN);
+    c.args(["train", "--model", "embedded"])
+        .arg("--episodes")
+        .arg(episodes)
+        .arg("--calibration")
+        .arg(&cal)
+        .arg("--config")
+        .arg(&cfg)
+        .arg("--out")
+        .arg(out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    if resume {
+        c.arg("--resume");
+    }
+    c
+}
+
+/// The training log without its timings.
+fn train_log(out: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(out.join("train_log.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut().unwrap().remove("wall_ms");
+            v
+        })
+        .collect()
+}
+
+#[test]
+fn a_killed_training_resumes_to_the_same_block() {
+    let (data, _) = dataset(2, 1);
+    let train = data.path().join("r2r/train/train.json.gz");
+    let dir = tempfile::tempdir().unwrap();
+    let full = dir.path().join("full");
+    ok(train_cmd(dir.path(), &train, &full, false));
+    let want_log = train_log(&full);
+    assert_eq!(want_log.len(), 8);
+    let block = "uar-000008.safetensors";
+    let want = std::fs::read(full.join(block)).unwrap();
+
+    let part = dir.path().join("part");
+    let log = part.join("train_log.jsonl");
+    kill_when(train_cmd(dir.path(), &train, &part, false), || {
+        lines(&log) >= 2
+    });
+    assert!(lines(&log) < 8, "finished before the kill");
+    // Without --resume the run in the directory is refused.
+    let o = train_cmd(dir.path(), &train, &part, false)
+        .output()
+        .unwrap();
+    assert!(
+        !o.status.success(),
+        "a second start over a run was accepted"
+    );
+    ok(train_cmd(dir.path(), &train, &part, true));
+    assert_eq!(train_log(&part), want_log);
+    assert!(
+        std::fs::read(part.join(block)).unwrap() == want,
+        "the resumed UAR block differs from the uninterrupted run's"
+    );
 }
