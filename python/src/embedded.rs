@@ -6,7 +6,7 @@ use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
 use adanav_model::embedded::EmbeddedModel;
-use adanav_model::eval::{run_eval, EvalOptions, StepThroughput};
+use adanav_model::eval_run::{run_eval, EvalOptions, StepThroughput};
 use adanav_model::parse::ParserConfig;
 use pyo3::prelude::*;
 
@@ -135,7 +135,7 @@ fn evaluate_embedded(
     let summary = py
         .allow_threads(|| run_eval(&mut model, &opts, |line| eprintln!("{line}")))
         .map_err(err)?;
-    let records = adanav_model::eval::read_records(&out.join("records.jsonl")).map_err(err)?;
+    let records = adanav_model::eval_run::read_records(&out.join("records.jsonl")).map_err(err)?;
     let mut t = StepThroughput::from_records(&records, summary.wall_s);
     t.slot_occupancy = Some(summary.slot_occupancy);
     let metrics = match &summary.report {

@@ -162,7 +162,7 @@ fn score_records(
     records: PathBuf,
     out: Option<PathBuf>,
 ) -> PyResult<String> {
-    let recs = adanav_model::eval::read_records(&records).map_err(err)?;
+    let recs = adanav_model::eval_run::read_records(&records).map_err(err)?;
     let (mut e, g) = read_inputs(&episodes, &gt)?;
     let have: std::collections::HashSet<&str> =
         recs.iter().map(|r| r.episode_id.as_str()).collect();

@@ -18,7 +18,7 @@ use adanav::{
     ReasonRequest, TokenDistributions, TrainConfig, TrainOptions, TriggerConfig, TriggerKind,
     UarBlock, UarInput,
 };
-use adanav_model::eval::{run_eval_in, EvalOptions, EvalSummary};
+use adanav_model::eval_run::{run_eval_in, EvalOptions, EvalSummary};
 use adanav_model::features::{instr_features, obs_features};
 use adanav_model::parse::{parse_action, ParserConfig};
 use adanav_model::sim_env::{SimEnv, SimEnvConfig, SimEnvSource};
@@ -702,7 +702,7 @@ impl Trigger {
         modes: &str,
         seed: u64,
     ) -> PyResult<Self> {
-        use adanav_model::eval::Reasoning;
+        use adanav_model::eval_run::Reasoning;
         let (r, policy, kind) = crate::policy::resolve(
             reasoning,
             uar.as_deref(),

@@ -7,7 +7,7 @@ use adanav::checkpoint::load_meta;
 use adanav::schedule::lambda_at;
 use adanav::{Calibration, ModeSetKind, PriorConfig, TriggerKind, UarBlock};
 use adanav_eval::ReasoningMode;
-use adanav_model::eval::{LearnedPolicy, Reasoning};
+use adanav_model::eval_run::{LearnedPolicy, Reasoning};
 use pyo3::prelude::*;
 
 use crate::err;

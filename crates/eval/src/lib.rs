@@ -29,8 +29,8 @@ pub mod error;
 pub mod geodesic;
 pub mod measures;
 pub mod record;
-pub mod report;
 pub mod score;
+pub mod score_report;
 pub mod stats;
 
 pub use aggregate::{aggregate, Aggregate, Aggregation, MetricMean};
@@ -39,5 +39,5 @@ pub use dtw::{dtw_exact, fastdtw, DtwVariant};
 pub use error::{EvalError, Result};
 pub use measures::{EpisodeMeasures, MeasureConfig};
 pub use record::{EpisodeMetrics, EpisodeRecord, ReasoningMode, StepRecord};
-pub use report::ScoreReport;
 pub use score::{score, score_files, MissingPolicy, ScoreConfig, Trajectories, TrajectoryEntry};
+pub use score_report::ScoreReport;

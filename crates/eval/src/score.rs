@@ -30,7 +30,7 @@ use crate::error::{EvalError, Result};
 use crate::geodesic::GeodesicScenes;
 use crate::measures::{EpisodeMeasures, MeasureConfig};
 use crate::record::{non_finite, EpisodeRecord, StepRecord};
-use crate::report::{ScoreReport, StartMismatch};
+use crate::score_report::{ScoreReport, StartMismatch};
 
 /// One entry of an r2r inference trajectory.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

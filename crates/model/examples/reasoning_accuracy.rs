@@ -22,7 +22,7 @@ use adanav_model::embedded::oracle::{
     distance_to_path, episode_clauses, oracle_texts, progress_index, Clause, OracleInput,
 };
 use adanav_model::embedded::trajectory::{desired_heading, RolloutSource, TrajectoryConfig};
-use adanav_model::eval::read_records;
+use adanav_model::eval_run::read_records;
 use adanav_sim::config::AgentConfig;
 use adanav_sim::housegen::HouseConfig;
 use adanav_sim::Pose;

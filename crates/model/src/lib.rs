@@ -6,7 +6,7 @@
 //! - [`parse`]: NaVILA and NaVid action-text parsers;
 //! - [`features`]: the light local encoder of the UAR inputs o_t and I;
 //! - [`sim_env`]: the simulator as an [`adanav::NavEnv`] / [`adanav::EnvSource`];
-//! - [`eval`]: the evaluation run behind `adanav eval` (records.jsonl, resume, scoring);
+//! - [`eval_run`]: the evaluation run behind `adanav eval` (records.jsonl, resume, scoring);
 //! - [`oracle_reasoning`]: the diagnostic that reasons with the oracle's texts instead of
 //!   the model's own (the ceiling of what reasoning can carry).
 #![deny(missing_docs)]
@@ -14,7 +14,7 @@
 pub mod digest;
 pub mod embedded;
 pub mod error;
-pub mod eval;
+pub mod eval_run;
 pub mod features;
 pub mod openai;
 pub mod oracle_reasoning;

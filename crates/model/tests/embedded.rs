@@ -807,7 +807,7 @@ fn oracle_reasoning_puts_the_oracle_text_of_the_pose_in_context() {
     use adanav::ModeSetKind;
     use adanav_model::embedded::oracle::{oracle_texts, progress_index, OracleInput};
     use adanav_model::embedded::trajectory::{desired_heading, RolloutSource, TrajectoryConfig};
-    use adanav_model::eval::{read_records, run_eval_in, EvalOptions, Reasoning};
+    use adanav_model::eval_run::{read_records, run_eval_in, EvalOptions, Reasoning};
     use adanav_model::oracle_reasoning::{OracleEnvSource, OracleReasoner};
     use adanav_sim::config::AgentConfig;
     use adanav_sim::housegen::HouseConfig;

@@ -8,7 +8,7 @@ use std::collections::HashMap;
 use std::sync::Mutex;
 
 use adanav::ModeSetKind;
-use adanav_model::eval::{read_records, run_eval, EvalOptions, Reasoning, Throughput};
+use adanav_model::eval_run::{read_records, run_eval, EvalOptions, Reasoning, Throughput};
 use adanav_model::parse::Fallback;
 use adanav_model::{OpenAiConfig, OpenAiModel, SimEnvConfig};
 use adanav_sim::dataset::{generate_dataset, DatasetConfig};

@@ -13,7 +13,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use adanav::{action_entropy, ActRequest, EntropyBound, EpisodeStart, NavModel};
-use adanav_model::eval::{run_eval, EvalOptions, Reasoning, Throughput};
+use adanav_model::eval_run::{run_eval, EvalOptions, Reasoning, Throughput};
 use adanav_model::{OpenAiConfig, OpenAiModel, RgbFrame, SimEnvConfig};
 use adanav_sim::dataset::{generate_dataset, DatasetConfig};
 use adanav_sim::Action;

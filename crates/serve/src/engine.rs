@@ -19,7 +19,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use adanav::{ActRequest, AgentEpisode, CoreError, Deciding, EpisodeStart, NavModel};
-use adanav_model::eval::AgentParts;
+use adanav_model::eval_run::AgentParts;
 use adanav_model::RgbFrame;
 use adanav_sim::{Action, Pose};
 use tokio::sync::oneshot;

@@ -10,7 +10,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use adanav::NavModel;
-use adanav_model::eval::AgentParts;
+use adanav_model::eval_run::AgentParts;
 use adanav_model::RgbFrame;
 use axum::body::Bytes;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};

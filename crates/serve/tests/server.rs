@@ -12,7 +12,7 @@ use adanav::{
     ActOutput, ActRequest, CoreError, EpisodeStart, FeatureDims, NavModel, ReasonOutput,
     ReasonRequest,
 };
-use adanav_model::eval::Reasoning;
+use adanav_model::eval_run::Reasoning;
 use adanav_model::RgbFrame;
 use adanav_serve::frame::{encode_jpeg, encode_png};
 use adanav_serve::protocol::{CreateSession, ErrorBody, SessionSettings, StepReply};

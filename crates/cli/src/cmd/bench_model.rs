@@ -24,7 +24,7 @@ use serde::Serialize;
 
 use adanav::ModeSetKind;
 use adanav_model::embedded::{CallStats, EmbeddedModel, GenerationConfig};
-use adanav_model::eval::{read_records, run_eval, EvalOptions, Reasoning, StepThroughput};
+use adanav_model::eval_run::{read_records, run_eval, EvalOptions, Reasoning, StepThroughput};
 use adanav_model::ParserConfig;
 
 /// Arguments of `adanav bench-model`.

@@ -1,6 +1,6 @@
 //! `adanav eval`: run the AdaNav agent loop with a base model over an episodes file, write
 //! `records.jsonl` as episodes finish (`--resume` continues a run), score with the VLN-CE
-//! metrics and report throughput (see `adanav_model::eval`). `--model openai` drives any
+//! metrics and report throughput (see `adanav_model::eval_run`). `--model openai` drives any
 //! OpenAI-compatible server (docs/SERVING.md); `--model embedded` runs the embedded model, and with
 //! `--reasoning-text oracle` it reasons with the oracle's texts (a diagnostic ceiling,
 //! `adanav_model::oracle_reasoning`).
@@ -15,8 +15,8 @@ use adanav::schedule::lambda_at;
 use adanav::{Calibration, ModeSetKind, PriorConfig, TriggerKind, UarBlock};
 use adanav_eval::ReasoningMode;
 use adanav_model::embedded::GenerationConfig;
-use adanav_model::eval::StepThroughput;
-use adanav_model::eval::{
+use adanav_model::eval_run::StepThroughput;
+use adanav_model::eval_run::{
     run_eval, run_eval_in, write_throughput, EvalOptions, LearnedPolicy, Reasoning, Throughput,
 };
 use adanav_model::oracle_reasoning::{OracleEnvSource, OracleReasoner};
@@ -243,7 +243,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             print!("{}", r.table());
         }
         // The per-step details (entropies, reasoning, timings) live in records.jsonl.
-        let records = adanav_model::eval::read_records(&args.out.join("records.jsonl"))?;
+        let records = adanav_model::eval_run::read_records(&args.out.join("records.jsonl"))?;
         print_reasoning(&records);
         if summary.skipped == 0 {
             let mut t = StepThroughput::from_records(&records, summary.wall_s);

@@ -10,7 +10,7 @@ use std::time::Duration;
 use anyhow::{bail, Context};
 
 use adanav_model::embedded::GenerationConfig;
-use adanav_model::eval::{AgentParts, AgentSpec};
+use adanav_model::eval_run::{AgentParts, AgentSpec};
 use adanav_model::{OpenAiModel, ParserConfig, SimEnvConfig};
 use adanav_serve::protocol::SimSettings;
 use adanav_serve::{EngineConfig, ServeConfig};

@@ -314,7 +314,7 @@ impl EmbeddedModel {
         }
     }
 
-    /// What this model is, for run identities ([`crate::eval::run_identity`]): the digest
+    /// What this model is, for run identities ([`crate::eval_run::run_identity`]): the digest
     /// of every weight and of the checkpoint config (architecture, tokenizer size).
     pub fn identity(&self) -> Result<serde_json::Value> {
         let (weights, config) = net_identity(&self.net)?;

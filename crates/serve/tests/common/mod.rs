@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use adanav::NavModel;
 use adanav_model::embedded::EmbeddedModel;
-use adanav_model::eval::{AgentParts, AgentSpec, Reasoning};
+use adanav_model::eval_run::{AgentParts, AgentSpec, Reasoning};
 use adanav_model::{ParserConfig, RgbFrame, SimEnvConfig};
 use adanav_serve::protocol::SimSettings;
 use adanav_serve::{EngineConfig, ServeConfig, Server};

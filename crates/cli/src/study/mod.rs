@@ -15,6 +15,8 @@
 //! Layout of the study directory: `study.json` (the resolved config; a resumed study must
 //! use the same), `calibration/`, `train/<arm>/`, `eval/<variant>/`, the report files.
 
+pub mod main_table;
+
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -31,7 +33,7 @@ use adanav::{
 };
 use adanav_eval::EpisodeRecord;
 use adanav_model::embedded::{EmbeddedModel, GenerationConfig};
-use adanav_model::eval::{read_records, run_eval, EvalOptions, LearnedPolicy, Reasoning};
+use adanav_model::eval_run::{read_records, run_eval, EvalOptions, LearnedPolicy, Reasoning};
 use adanav_model::{ParserConfig, SimEnvSource};
 
 /// Settings of a study (`configs/demo.toml`, `configs/study.toml`).
