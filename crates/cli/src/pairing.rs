@@ -53,6 +53,75 @@ impl Pairing {
     }
 }
 
+/// The flags that choose the embedded checkpoint, its modes and its decoding, shared by
+/// `eval`, `serve`, `robot` and `bench-serve`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ModelChoice {
+    /// The checkpoint, modes and decoding used unless --checkpoint, --modes or
+    /// --[no-]instruction-spans say otherwise: `default` (models/vla-phase10, summary,
+    /// instruction spans: the best measured) or `vla-base` (the earlier default).
+    #[arg(long, value_enum, default_value = "default")]
+    pub pairing: Pairing,
+    /// Embedded-model checkpoint directory (`adanav pretrain --out`; default: the pairing's).
+    #[arg(long)]
+    pub checkpoint: Option<std::path::PathBuf>,
+    /// Enabled reasoning modes (default: the pairing's with --model embedded, all three
+    /// with --model openai).
+    #[arg(long, value_enum)]
+    pub modes: Option<crate::cmd::eval::ModesArg>,
+    /// Decode the clause a reasoning text names after "now :" as a verbatim span of the
+    /// instruction, chosen by the model (embedded model only; see
+    /// adanav_model::embedded::span; on in the default pairing).
+    #[arg(long, conflicts_with = "no_instruction_spans")]
+    pub instruction_spans: bool,
+    /// Free decoding of reasoning texts even where the pairing uses instruction spans.
+    #[arg(long)]
+    pub no_instruction_spans: bool,
+}
+
+impl ModelChoice {
+    /// The embedded checkpoint: `--checkpoint`, else the pairing's.
+    pub fn checkpoint(&self) -> std::path::PathBuf {
+        self.checkpoint
+            .clone()
+            .unwrap_or_else(|| std::path::PathBuf::from(self.pairing.checkpoint()))
+    }
+
+    /// The modes: `--modes`, else the pairing's for the embedded model and all three for
+    /// a served VLM.
+    pub fn modes(&self, embedded: bool) -> ModeSetKind {
+        match (self.modes, embedded) {
+            (Some(m), _) => crate::cmd::eval::modes_kind(m),
+            (None, true) => self.pairing.modes(),
+            (None, false) => ModeSetKind::All,
+        }
+    }
+
+    /// Whether reasoning clauses are decoded as instruction spans.
+    pub fn instruction_spans(&self) -> bool {
+        spans(
+            self.pairing,
+            self.instruction_spans,
+            self.no_instruction_spans,
+        )
+    }
+
+    /// An error for the embedded-only flags given with a served VLM.
+    pub fn check_served(&self) -> anyhow::Result<()> {
+        if self.checkpoint.is_some() {
+            anyhow::bail!(
+                "--checkpoint needs --model embedded (the OpenAI backend's model is the server's)"
+            );
+        }
+        if self.instruction_spans {
+            anyhow::bail!(
+                "--instruction-spans needs --model embedded (it constrains the embedded model's decoding)"
+            );
+        }
+        Ok(())
+    }
+}
+
 /// The instruction-span setting from a pairing and the two explicit flags.
 pub fn spans(pairing: Pairing, on: bool, off: bool) -> bool {
     if off {

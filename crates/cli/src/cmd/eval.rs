@@ -27,7 +27,7 @@ use super::openai_args::{sim_config, OpenAiArgs};
 /// The committed embedded-model checkpoint (found wherever the binary runs; see
 /// [`crate::default_model`]).
 pub use crate::default_model::DEFAULT_CHECKPOINT;
-use crate::pairing::{spans, Pairing};
+use crate::pairing::ModelChoice;
 
 /// Base model.
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -71,36 +71,13 @@ pub struct Args {
     /// Dataset directory (`adanav generate --out`) when --episodes is not given.
     #[arg(long, default_value = "data/default")]
     pub data: PathBuf,
-    /// The checkpoint, modes and decoding used unless --checkpoint, --modes or
-    /// --[no-]instruction-spans say otherwise: `default` (models/vla-phase10, summary,
-    /// instruction spans: the best measured) or `vla-base` (the earlier default).
-    #[arg(long, value_enum, default_value = "default")]
-    pub pairing: Pairing,
-    /// Embedded-model checkpoint directory (`adanav pretrain --out`; default: the pairing's).
-    #[arg(long)]
-    pub checkpoint: Option<PathBuf>,
+    #[command(flatten)]
+    pub choice: ModelChoice,
     /// gt file (default: `<episodes>_gt.json.gz` beside the episodes file).
     #[arg(long)]
     pub gt: Option<PathBuf>,
-    /// When to reason: none, always, every-N (decision steps), or a lambda-based trigger:
-    /// prior ("w/o RL", needs --calibration or --uar), learned ("w/o HP", needs --uar) or
-    /// adanav (the trained fused policy, needs --uar).
-    #[arg(long, default_value = "none")]
-    pub reasoning: String,
-    /// Training run directory (`adanav train --out`): its UAR block, prior and modes.
-    #[arg(long)]
-    pub uar: Option<PathBuf>,
-    /// calibration.json (tau0) for --reasoning prior without --uar.
-    #[arg(long)]
-    pub calibration: Option<PathBuf>,
-    /// Units of the prior's delta and sigma with --calibration (a trained run's own prior
-    /// is used as trained).
-    #[arg(long, value_enum, default_value = "spread")]
-    pub prior_units: PriorUnitsArg,
-    /// Enabled reasoning modes (default: the pairing's with --model embedded, all three
-    /// with --model openai).
-    #[arg(long, value_enum)]
-    pub modes: Option<ModesArg>,
+    #[command(flatten)]
+    pub trigger: TriggerFlags,
     /// Only the first N episodes.
     #[arg(long)]
     pub limit: Option<usize>,
@@ -121,14 +98,53 @@ pub struct Args {
     /// carry, not a result; embedded model only).
     #[arg(long, value_enum, default_value = "model")]
     pub reasoning_text: ReasoningTextArg,
-    /// Decode the clause a reasoning text names after "now :" as a verbatim span of the
-    /// instruction, chosen by the model (embedded model only; see
-    /// adanav_model::embedded::span; on in the default pairing).
-    #[arg(long, conflicts_with = "no_instruction_spans")]
-    pub instruction_spans: bool,
-    /// Free decoding of reasoning texts even where the pairing uses instruction spans.
+}
+
+/// The trigger flags (`--reasoning` with `--uar` / `--calibration` / `--prior-units`),
+/// shared by `eval`, `serve`, `robot` and `bench-serve`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct TriggerFlags {
+    /// When to reason: none, always, every-N (decision steps), random-P, or a lambda-based
+    /// trigger: prior ("w/o RL", needs --calibration or --uar), learned ("w/o HP", needs
+    /// --uar) or adanav (the trained fused policy, needs --uar).
+    #[arg(long, default_value = "none")]
+    pub reasoning: String,
+    /// Training run directory (`adanav train --out`): its UAR block, prior and modes.
     #[arg(long)]
-    pub no_instruction_spans: bool,
+    pub uar: Option<PathBuf>,
+    /// calibration.json (tau0) for --reasoning prior without --uar.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
+    /// Units of the prior's delta and sigma with --calibration (a trained run's own prior
+    /// is used as trained).
+    #[arg(long, value_enum, default_value = "spread")]
+    pub prior_units: PriorUnitsArg,
+}
+
+impl TriggerFlags {
+    /// The trigger and the modes (a trained run's own modes replace `modes`).
+    pub fn resolve(
+        &self,
+        modes: ModeSetKind,
+    ) -> anyhow::Result<(Reasoning, Option<LearnedPolicy>, ModeSetKind)> {
+        trigger_from_flags(
+            &self.reasoning,
+            self.uar.as_deref(),
+            self.calibration.as_deref(),
+            modes,
+            self.prior_units,
+        )
+    }
+
+    /// `--calibration` must come from the model evaluated (when the file records its model).
+    pub fn check_calibration(&self, model_id: &serde_json::Value) -> anyhow::Result<()> {
+        if let Some(p) = &self.calibration {
+            Calibration::load(p)
+                .with_context(|| format!("reading {}", p.display()))?
+                .check_model(model_id, p)?;
+        }
+        Ok(())
+    }
 }
 
 /// The prior's units with `--reasoning prior --calibration`.
@@ -166,18 +182,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     // One process per output directory (its records and checkpoints would mix).
     let _lock = crate::lock::DirLock::acquire(&args.out)?;
-    let modes = match (args.modes, args.model) {
-        (Some(m), _) => modes_kind(m),
-        (None, ModelArg::Embedded) => args.pairing.modes(),
-        (None, ModelArg::Openai) => ModeSetKind::All,
-    };
-    let (reasoning, policy, modes) = trigger_from_flags(
-        &args.reasoning,
-        args.uar.as_deref(),
-        args.calibration.as_deref(),
-        modes,
-        args.prior_units,
-    )?;
+    let embedded = matches!(args.model, ModelArg::Embedded);
+    let (reasoning, policy, modes) = args.trigger.resolve(args.choice.modes(embedded))?;
     let mut opts = EvalOptions {
         episodes: episodes.clone(),
         gt: args.gt.clone(),
@@ -194,23 +200,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         model_id: serde_json::Value::Null,
     };
     if let ModelArg::Embedded = args.model {
-        let checkpoint = args
-            .checkpoint
-            .clone()
-            .unwrap_or_else(|| PathBuf::from(args.pairing.checkpoint()));
-        let mut model = crate::default_model::load(&checkpoint)?;
+        let mut model = crate::default_model::load(&args.choice.checkpoint())?;
         model.set_generation(GenerationConfig {
-            instruction_spans: spans(
-                args.pairing,
-                args.instruction_spans,
-                args.no_instruction_spans,
-            ),
+            instruction_spans: args.choice.instruction_spans(),
             ..GenerationConfig::default()
         });
         opts.sim = model.sim_config();
         opts.parse_fallback = ParserConfig::default().fallback.action();
         opts.model_id = model.identity().context("digesting the model's weights")?;
-        check_calibration(&args, &opts.model_id)?;
+        args.trigger.check_calibration(&opts.model_id)?;
         let eval_context = || {
             format!(
                 "evaluating {} (rerun with --resume to continue)",
@@ -257,12 +255,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
         return Ok(());
     }
-    if args.checkpoint.is_some() {
-        bail!("--checkpoint needs --model embedded (the OpenAI backend's model is the server's)");
-    }
-    if args.instruction_spans {
-        bail!("--instruction-spans needs --model embedded (it constrains the embedded model's decoding)");
-    }
+    args.choice.check_served()?;
     if args.reasoning_text == ReasoningTextArg::Oracle {
         bail!("--reasoning-text oracle needs --model embedded (it inserts texts into the embedded model's context)");
     }
@@ -270,7 +263,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     opts.sim = sim_config(&cfg);
     opts.parse_fallback = cfg.parser.fallback.action();
     opts.model_id = cfg.identity();
-    check_calibration(&args, &opts.model_id)?;
+    args.trigger.check_calibration(&opts.model_id)?;
     let mut model = OpenAiModel::new(cfg).context("setting up the OpenAI-compatible backend")?;
     let summary = run_eval(&mut model, &opts, |line| eprintln!("{line}")).with_context(|| {
         format!(
@@ -288,16 +281,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         summary.ran, summary.skipped, summary.parse_failures
     );
     print!("{}", t.table());
-    Ok(())
-}
-
-/// `--calibration` must come from the model evaluated (when the file records its model).
-fn check_calibration(args: &Args, model_id: &serde_json::Value) -> anyhow::Result<()> {
-    if let Some(p) = &args.calibration {
-        Calibration::load(p)
-            .with_context(|| format!("reading {}", p.display()))?
-            .check_model(model_id, p)?;
-    }
     Ok(())
 }
 

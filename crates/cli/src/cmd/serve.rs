@@ -15,9 +15,9 @@ use adanav_model::{OpenAiModel, ParserConfig, SimEnvConfig};
 use adanav_serve::protocol::SimSettings;
 use adanav_serve::{EngineConfig, ServeConfig};
 
-use super::eval::{modes_kind, trigger_from_flags, ModelArg, ModesArg, PriorUnitsArg};
+use super::eval::{ModelArg, TriggerFlags};
 use super::openai_args::{sim_config, OpenAiArgs};
-use crate::pairing::{spans, Pairing};
+use crate::pairing::ModelChoice;
 
 /// The `--model openai` flags of `adanav eval`, except that the backend's key is
 /// `--backend-api-key-env` (`--api-key-env` is the server's own token here).
@@ -60,40 +60,13 @@ pub struct ModelFlags {
     pub model: ModelArg,
     #[command(flatten)]
     pub openai: BackendFlags,
-    /// The checkpoint, modes and decoding unless --checkpoint, --modes or
-    /// --[no-]instruction-spans say otherwise, as `adanav eval --pairing`.
-    #[arg(long, value_enum, default_value = "default")]
-    pub pairing: Pairing,
-    /// Embedded-model checkpoint directory (default: the pairing's).
-    #[arg(long)]
-    pub checkpoint: Option<PathBuf>,
-    /// When to reason: none, always, every-N, random-P, or prior / learned / adanav
-    /// (with --uar or --calibration), as `adanav eval --reasoning`.
-    #[arg(long, default_value = "none")]
-    pub reasoning: String,
-    /// Training run directory (`adanav train --out`): its UAR block, prior and modes.
-    #[arg(long)]
-    pub uar: Option<PathBuf>,
-    /// calibration.json (tau0) for --reasoning prior without --uar.
-    #[arg(long)]
-    pub calibration: Option<PathBuf>,
-    /// Units of the prior's delta and sigma with --calibration.
-    #[arg(long, value_enum, default_value = "spread")]
-    pub prior_units: PriorUnitsArg,
-    /// Enabled reasoning modes (default: the pairing's with --model embedded, all three
-    /// with --model openai).
-    #[arg(long, value_enum)]
-    pub modes: Option<ModesArg>,
+    #[command(flatten)]
+    pub choice: ModelChoice,
+    #[command(flatten)]
+    pub trigger: TriggerFlags,
     /// Root seed (with each session's episode id it seeds the session, as in eval).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Instruction-span decoding of reasoning texts (embedded model only; on in the
-    /// default pairing).
-    #[arg(long, conflicts_with = "no_instruction_spans")]
-    pub instruction_spans: bool,
-    /// Free decoding of reasoning texts even where the pairing uses instruction spans.
-    #[arg(long)]
-    pub no_instruction_spans: bool,
 }
 
 /// A loaded base model.
@@ -107,31 +80,13 @@ pub enum Loaded {
 impl ModelFlags {
     /// The model, the agent's parts and the simulator settings the model expects.
     pub fn load(&self) -> anyhow::Result<(Loaded, AgentParts, SimEnvConfig)> {
-        let modes = match (self.modes, self.model) {
-            (Some(m), _) => modes_kind(m),
-            (None, ModelArg::Embedded) => self.pairing.modes(),
-            (None, ModelArg::Openai) => adanav::ModeSetKind::All,
-        };
-        let (reasoning, policy, modes) = trigger_from_flags(
-            &self.reasoning,
-            self.uar.as_deref(),
-            self.calibration.as_deref(),
-            modes,
-            self.prior_units,
-        )?;
+        let embedded = matches!(self.model, ModelArg::Embedded);
+        let (reasoning, policy, modes) = self.trigger.resolve(self.choice.modes(embedded))?;
         let (model, sim, fallback, dims) = match self.model {
             ModelArg::Embedded => {
-                let checkpoint = self
-                    .checkpoint
-                    .clone()
-                    .unwrap_or_else(|| PathBuf::from(self.pairing.checkpoint()));
-                let mut m = crate::default_model::load(&checkpoint)?;
+                let mut m = crate::default_model::load(&self.choice.checkpoint())?;
                 m.set_generation(GenerationConfig {
-                    instruction_spans: spans(
-                        self.pairing,
-                        self.instruction_spans,
-                        self.no_instruction_spans,
-                    ),
+                    instruction_spans: self.choice.instruction_spans(),
                     ..GenerationConfig::default()
                 });
                 let sim = m.sim_config();
@@ -144,12 +99,7 @@ impl ModelFlags {
                 )
             }
             ModelArg::Openai => {
-                if self.instruction_spans {
-                    bail!("--instruction-spans needs --model embedded");
-                }
-                if self.checkpoint.is_some() {
-                    bail!("--checkpoint needs --model embedded (the OpenAI backend's model is the server's)");
-                }
+                self.choice.check_served()?;
                 let cfg = self.openai.args().resolve()?;
                 let sim = sim_config(&cfg);
                 let fallback = cfg.parser.fallback.action();
