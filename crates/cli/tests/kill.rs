@@ -1,4 +1,4 @@
-//! Kill tests: `adanav eval`, `adanav pretrain` and `adanav train` killed with SIGKILL part way (and a
+//! Kill tests: `adanav eval`, `pretrain`, `train` and `demo` killed with SIGKILL part way (and a
 //! record torn mid-write), then continued with `--resume`, end with exactly what an
 //! uninterrupted run writes (timings aside): every episode once, no torn line kept, the
 //! same weights bit for bit. A second process on a directory in use is refused.
@@ -295,4 +295,76 @@ fn a_killed_training_resumes_to_the_same_block() {
         std::fs::read(part.join(block)).unwrap() == want,
         "the resumed UAR block differs from the uninterrupted run's"
     );
+}
+
+/// `adanav demo --retrain` of the committed vla-base on a tiny dataset in `root`.
+fn demo_cmd(root: &Path, out: &str, resume: bool) -> Command {
+    let mut c = Command::new(BIN);
+    c.current_dir(root)
+        .args(["demo", "--config", "demo.toml", "--out", out, "--retrain"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    if resume {
+        c.arg("--resume");
+    }
+    c
+}
+
+/// The report's tables without timings (the per-episode wall times of each row).
+fn tables(dir: &Path) -> serde_json::Value {
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).unwrap()).unwrap();
+    let mut t = v["tables"].take();
+    for table in t.as_array_mut().unwrap() {
+        for row in table["rows"].as_array_mut().unwrap() {
+            row.as_object_mut().unwrap().remove("wall_ms_per_episode");
+        }
+    }
+    t
+}
+
+#[test]
+fn a_killed_demo_resumes_to_the_same_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    ok({
+        let mut c = Command::new(BIN);
+        c.current_dir(root).args([
+            "generate",
+            "--out",
+            "data",
+            "--train",
+            "2",
+            "--val-seen",
+            "2",
+            "--val-unseen",
+            "3",
+            "--quiet",
+        ]);
+        c
+    });
+    let ckpt = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/vla-base");
+    std::fs::write(
+        root.join("demo.toml"),
+        format!(
+            "data = \"data\"\ncheckpoint = {:?}\ninstruction_spans = false\n\
+             calibration_episodes = 2\ntrain_episodes = 2\neval_episodes = 3\nbatch = 3\n\
+             max_steps = 40\ngif_max_frames = 4\n[train]\niterations = 3\n\
+             episodes_per_iteration = 1\ngroup_size = 2\ncheckpoint_every = 1\n",
+            ckpt.to_string_lossy()
+        ),
+    )
+    .unwrap();
+    ok(demo_cmd(root, "full", false));
+    let want = tables(&root.join("full"));
+
+    // Killed during the main arm's training, then resumed.
+    let log = root.join("part/train/main/train_log.jsonl");
+    kill_when(demo_cmd(root, "part", false), || lines(&log) >= 1);
+    assert!(
+        !root.join("part/results.json").exists(),
+        "the demo finished before the kill"
+    );
+    ok(demo_cmd(root, "part", true));
+    assert_eq!(tables(&root.join("part")), want);
 }
