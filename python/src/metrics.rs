@@ -5,9 +5,8 @@
 use std::path::{Path, PathBuf};
 
 use adanav_eval::{
-    Aggregation, DistanceKind, DtwVariant, EpisodeMeasures, EpisodeMetrics, EpisodeRecord,
-    EuclideanGoal, MeasureConfig, MissingPolicy, ScoreConfig, ScoreReport, Trajectories,
-    TrajectoryEntry,
+    Aggregation, DistanceKind, DtwVariant, EpisodeMeasures, EpisodeMetrics, EuclideanGoal,
+    MeasureConfig, MissingPolicy, ScoreConfig, ScoreReport, Trajectories,
 };
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -131,26 +130,6 @@ fn score_trajectories(
     finish(report, out)
 }
 
-/// The trajectories of episode records (entry 0 the start, then one per env step).
-pub(crate) fn record_trajectories(records: &[EpisodeRecord]) -> Trajectories {
-    records
-        .iter()
-        .map(|r| {
-            let mut t = vec![TrajectoryEntry::new(
-                r.start_position,
-                r.start_heading,
-                false,
-            )];
-            t.extend(
-                r.steps
-                    .iter()
-                    .map(|s| TrajectoryEntry::new(s.position, s.heading, s.stop)),
-            );
-            (r.episode_id.clone(), t)
-        })
-        .collect()
-}
-
 /// Scores a records.jsonl (of `adanav eval`, a plugin or a Ray run) as `adanav eval`
 /// scores its own; returns metrics.json's text (written into `out` when given).
 #[pyfunction]
@@ -169,7 +148,7 @@ fn score_records(
     // Like `adanav eval`: the episodes with a record (a --limit run scores its selection).
     e.episodes
         .retain(|ep| have.contains(ep.episode_id.0.as_str()));
-    let traj = record_trajectories(&recs);
+    let traj = adanav_model::eval_run::record_trajectories(&recs);
     let report = py
         .allow_threads(|| adanav_eval::score(&e, &g, &traj, &ScoreConfig::default()))
         .map_err(|x| err(format!("scoring {}: {x}", records.display())))?;

@@ -15,8 +15,7 @@ use std::time::Instant;
 use adanav::{
     action_entropy, ActOutput, ActRequest, CoreError, EntropyBound, EntropyHistory, EnvSource,
     EpisodeStart, FeatureDims, HistoryConfig, ModeSet, NavEnv, NavModel, PriorConfig, ReasonOutput,
-    ReasonRequest, TokenDistributions, TrainConfig, TrainOptions, TriggerConfig, TriggerKind,
-    UarBlock, UarInput,
+    ReasonRequest, TokenDistributions, TrainConfig, TrainOptions, UarBlock, UarInput,
 };
 use adanav_model::eval_run::{run_eval_in, EvalOptions, EvalSummary};
 use adanav_model::features::{instr_features, obs_features};
@@ -702,7 +701,6 @@ impl Trigger {
         modes: &str,
         seed: u64,
     ) -> PyResult<Self> {
-        use adanav_model::eval_run::Reasoning;
         let (r, policy, kind) = crate::policy::resolve(
             reasoning,
             uar.as_deref(),
@@ -710,29 +708,9 @@ impl Trigger {
             crate::policy::modes_named(modes)?,
         )?;
         let modes = ModeSet::from_kind(&kind).map_err(err)?;
-        let heuristic = |kind, interval| TriggerConfig {
-            kind,
-            interval,
-            ..TriggerConfig::default()
-        };
         // As run_eval builds it.
-        let (cfg, lambda, uar, prior) = match policy {
-            Some(p) => (heuristic(p.kind, 1), p.lambda, p.uar, p.prior),
-            None => {
-                let cfg = match r {
-                    Reasoning::None => heuristic(TriggerKind::None, 1),
-                    Reasoning::Always => heuristic(TriggerKind::Always, 1),
-                    Reasoning::Every(n) => heuristic(TriggerKind::Interval, n),
-                    Reasoning::Random(rate) => TriggerConfig {
-                        kind: TriggerKind::Random,
-                        random_rate: rate,
-                        ..TriggerConfig::default()
-                    },
-                };
-                (cfg, 1.0, None, PriorConfig::default())
-            }
-        };
-        let trigger = adanav::Trigger::from_config(&cfg, lambda).map_err(err)?;
+        let (trigger, uar, prior) =
+            adanav_model::eval_run::build_trigger(r, policy.as_ref()).map_err(err)?;
         let history_cfg = adanav::AgentConfig::default().history;
         Ok(Trigger {
             trigger,

@@ -471,7 +471,9 @@ fn append_record(path: &Path, r: &EpisodeRecord) -> Result<(), EvalRunError> {
     f.sync_data().map_err(|e| file_err(path, e))
 }
 
-fn trajectories(records: &[EpisodeRecord]) -> Trajectories {
+/// The trajectories of episode records (entry 0 the start, then one per env step), as the
+/// VLN-CE scorer reads them.
+pub fn record_trajectories(records: &[EpisodeRecord]) -> Trajectories {
     records
         .iter()
         .map(|r| {
@@ -529,32 +531,42 @@ pub struct AgentParts {
     pub seed: u64,
 }
 
+/// The trigger of a heuristic `reasoning` or, when given, a lambda-based `policy`, with
+/// the policy's UAR block and prior: how every evaluation (the CLI's, the server's, the
+/// Python step-by-step trigger) builds it.
+pub fn build_trigger(
+    reasoning: Reasoning,
+    policy: Option<&LearnedPolicy>,
+) -> Result<(Trigger, Option<UarBlock>, PriorConfig), EvalRunError> {
+    let heuristic = |kind, interval| TriggerConfig {
+        kind,
+        interval,
+        ..TriggerConfig::default()
+    };
+    let (cfg, lambda, uar, prior) = match policy {
+        Some(p) => (heuristic(p.kind, 1), p.lambda, p.uar.clone(), p.prior),
+        None => {
+            let cfg = match reasoning {
+                Reasoning::None => heuristic(TriggerKind::None, 1),
+                Reasoning::Always => heuristic(TriggerKind::Always, 1),
+                Reasoning::Every(n) => heuristic(TriggerKind::Interval, n),
+                Reasoning::Random(rate) => TriggerConfig {
+                    kind: TriggerKind::Random,
+                    random_rate: rate,
+                    ..TriggerConfig::default()
+                },
+            };
+            (cfg, 1.0, None, PriorConfig::default())
+        }
+    };
+    Ok((Trigger::from_config(&cfg, lambda)?, uar, prior))
+}
+
 impl AgentParts {
     /// Builds the trigger of `spec` and checks a UAR block against `dims` and the modes.
     pub fn new(spec: &AgentSpec, dims: adanav::FeatureDims) -> Result<AgentParts, EvalRunError> {
         let modes = ModeSet::from_kind(&spec.modes)?;
-        let heuristic = |kind, interval| TriggerConfig {
-            kind,
-            interval,
-            ..TriggerConfig::default()
-        };
-        let (trigger_cfg, lambda, uar, prior) = match &spec.policy {
-            Some(p) => (heuristic(p.kind, 1), p.lambda, p.uar.clone(), p.prior),
-            None => {
-                let cfg = match spec.reasoning {
-                    Reasoning::None => heuristic(TriggerKind::None, 1),
-                    Reasoning::Always => heuristic(TriggerKind::Always, 1),
-                    Reasoning::Every(n) => heuristic(TriggerKind::Interval, n),
-                    Reasoning::Random(rate) => TriggerConfig {
-                        kind: TriggerKind::Random,
-                        random_rate: rate,
-                        ..TriggerConfig::default()
-                    },
-                };
-                (cfg, 1.0, None, PriorConfig::default())
-            }
-        };
-        let trigger = Trigger::from_config(&trigger_cfg, lambda)?;
+        let (trigger, uar, prior) = build_trigger(spec.reasoning, spec.policy.as_ref())?;
         if trigger.needs_uar() && uar.is_none() {
             return Err(adanav::CoreError::config(
                 "policy.uar",
@@ -727,8 +739,12 @@ where
             episodes: selected,
             ..file
         };
-        let report =
-            adanav_eval::score(&sub, &gt, &trajectories(&records), &ScoreConfig::default())?;
+        let report = adanav_eval::score(
+            &sub,
+            &gt,
+            &record_trajectories(&records),
+            &ScoreConfig::default(),
+        )?;
         let json = report.metrics_json()?;
         let path = opts.out.join("metrics.json");
         adanav_sim::write_atomic(&path, json.as_bytes()).map_err(|e| file_err(&path, e))?;
