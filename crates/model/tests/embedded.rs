@@ -66,7 +66,7 @@ fn never_eos(eos: u32) -> impl FnMut(&[f32]) -> u32 {
 
 /// The embedded model over `net` with the default parser and greedy decoding.
 fn model_of(net: adanav_model::embedded::LoadedVla) -> EmbeddedModel {
-    EmbeddedModel::new(net, ParserConfig::default(), GenerationConfig::default())
+    EmbeddedModel::new(net, ParserConfig::default(), GenerationConfig::default()).unwrap()
 }
 
 fn start(id: &str) -> EpisodeStart {

@@ -232,7 +232,7 @@ fn start(id: &str) -> EpisodeStart {
 }
 
 fn model_of(net: LoadedVla) -> EmbeddedModel {
-    EmbeddedModel::new(net, ParserConfig::default(), GenerationConfig::default())
+    EmbeddedModel::new(net, ParserConfig::default(), GenerationConfig::default()).unwrap()
 }
 
 fn logits_of(out: &adanav::ActOutput) -> Vec<Vec<f32>> {

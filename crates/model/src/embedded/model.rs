@@ -22,6 +22,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::checkpoint::LoadedVla;
+use super::engine::{Engine, HostFrames, Scratch, Segment, SeqCache};
 use super::prompt::{
     action_history_ids, action_window, build_prompt, history_indices, prompt_len, FrameRef, Memory,
     Task, INSTRUCTION_START,
@@ -29,7 +30,7 @@ use super::prompt::{
 use super::span::SpanConstraint;
 use super::trajectory::{PolicyEpisode, RolloutPolicy};
 use super::vision::FrameTokens;
-use super::vla::CopySpan;
+use super::vla::{CopySpan, Piece};
 use crate::error::{ModelError, Result};
 use crate::parse::{parse_action, ParserConfig};
 use crate::sim_env::RgbFrame;
@@ -59,16 +60,16 @@ impl Default for GenerationConfig {
 #[derive(Debug)]
 struct CachedFrame {
     /// History tokens `[history_tokens, d]` (`None`: not encoded, see [`ReasonerFrames`]).
-    hist: Option<Tensor>,
+    hist: Option<Vec<f32>>,
     step: usize,
 }
 
-/// One network's visual tokens of a slot's frames.
+/// One network's visual tokens of a slot's frames, on the host.
 #[derive(Debug, Default)]
 struct FrameCache {
     frames: Vec<CachedFrame>,
-    /// Current-frame tokens of the newest frame, `[1, current_tokens, d]`.
-    current: Option<Tensor>,
+    /// Current-frame tokens of the newest frame, `[current_tokens, d]`.
+    current: Option<Vec<f32>>,
 }
 
 /// The reasoner's view of a slot's frames: every frame as seen, encoded only when a
@@ -78,7 +79,7 @@ struct FrameCache {
 struct ReasonerFrames {
     raw: Vec<RgbFrame>,
     /// History tokens of the frames encoded so far.
-    hist: Vec<Option<Tensor>>,
+    hist: Vec<Option<Vec<f32>>>,
 }
 
 #[derive(Debug)]
@@ -90,6 +91,10 @@ struct Slot {
     seen: FrameCache,
     /// The frames for the reasoner (empty without a separate reasoner).
     reasoner_frames: ReasonerFrames,
+    /// The action network's key/value cache (the prompt prefix between calls).
+    cache: SeqCache,
+    /// The reasoner's.
+    reasoner_cache: SeqCache,
     obs_features: Vec<f32>,
     memory: Memory,
     /// The [`action_history_ids`] of the executed actions, oldest first.
@@ -114,8 +119,12 @@ pub struct CallTotals {
     /// Tokens decoded (EOS included), summed over calls.
     pub generated_tokens: u64,
     /// Wall time inside the calls, seconds (slots run in parallel, so this sums the
-    /// threads' times).
+    /// threads' times; a batch's time is shared equally by its calls).
     pub wall_s: f64,
+    /// Floating-point operations (a multiply-add counts two) of the matrix products,
+    /// attention and heads, the frame encodings counted with the action calls.
+    #[serde(default)]
+    pub flops: u64,
 }
 
 impl CallTotals {
@@ -133,6 +142,11 @@ impl CallTotals {
     pub fn ms_per_call(&self) -> f64 {
         1e3 * self.wall_s / self.calls as f64
     }
+
+    /// Mean floating-point operations per call, millions.
+    pub fn mflops_per_call(&self) -> f64 {
+        1e-6 * self.flops as f64 / self.calls as f64
+    }
 }
 
 /// What the model's calls cost since the last [`EmbeddedModel::reset_call_stats`]: action
@@ -148,30 +162,43 @@ pub struct CallStats {
 /// Lock-free counters behind [`CallStats`] (slot threads add to them concurrently).
 #[derive(Debug, Default)]
 struct CallCounters {
-    act: [std::sync::atomic::AtomicU64; 4],
-    reason: [std::sync::atomic::AtomicU64; 4],
+    act: [std::sync::atomic::AtomicU64; 5],
+    reason: [std::sync::atomic::AtomicU64; 5],
 }
 
 impl CallCounters {
-    fn add(&self, task: Task, prompt: usize, generated: usize, t0: Instant) {
+    /// One call of `task`: prompt positions read, tokens decoded, its share of the wall
+    /// time and the floating-point operations it ran.
+    fn add(&self, task: Task, prompt: usize, generated: usize, secs: f64, flops: u64) {
         use std::sync::atomic::Ordering::Relaxed;
-        let c = match task {
-            Task::Act => &self.act,
-            Task::Reason(_) => &self.reason,
-        };
+        let c = self.of(task);
         c[0].fetch_add(1, Relaxed);
         c[1].fetch_add(prompt as u64, Relaxed);
         c[2].fetch_add(generated as u64, Relaxed);
-        c[3].fetch_add(t0.elapsed().as_nanos() as u64, Relaxed);
+        c[3].fetch_add((secs * 1e9) as u64, Relaxed);
+        c[4].fetch_add(flops, Relaxed);
     }
 
-    fn totals(c: &[std::sync::atomic::AtomicU64; 4]) -> CallTotals {
+    /// Work outside any call that belongs to calls of `task` (encoding a frame).
+    fn add_flops(&self, task: Task, flops: u64) {
+        self.of(task)[4].fetch_add(flops, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    fn of(&self, task: Task) -> &[std::sync::atomic::AtomicU64; 5] {
+        match task {
+            Task::Act => &self.act,
+            Task::Reason(_) => &self.reason,
+        }
+    }
+
+    fn totals(c: &[std::sync::atomic::AtomicU64; 5]) -> CallTotals {
         use std::sync::atomic::Ordering::Relaxed;
         CallTotals {
             calls: c[0].load(Relaxed),
             prompt_tokens: c[1].load(Relaxed),
             generated_tokens: c[2].load(Relaxed),
             wall_s: c[3].load(Relaxed) as f64 * 1e-9,
+            flops: c[4].load(Relaxed),
         }
     }
 
@@ -188,8 +215,14 @@ impl CallCounters {
 pub struct EmbeddedModel {
     counters: CallCounters,
     net: LoadedVla,
+    /// `net`'s weights for batched inference.
+    engine: Engine,
     /// The separate reasoner: reasoning calls go to this network (`None`: to `net`).
     reasoner: Option<LoadedVla>,
+    reasoner_engine: Option<Engine>,
+    /// Decode with candle's [`super::vla::Vla::generate_copy`], slot by slot, instead of the
+    /// engine (the reference the engine is checked against).
+    reference: bool,
     parser: ParserConfig,
     gen: GenerationConfig,
     /// The ids of "now", ":" and "." for instruction-span decoding (`None` where the
@@ -207,17 +240,33 @@ fn core_err(call: &'static str, episode_id: &str, e: ModelError) -> adanav::Core
 
 impl EmbeddedModel {
     /// Wraps a loaded network; `parser` turns its action texts into primitives.
-    pub fn new(net: LoadedVla, parser: ParserConfig, gen: GenerationConfig) -> EmbeddedModel {
+    /// Decoding runs on the batched [`Engine`] unless `ADANAV_REFERENCE_DECODER=1` (or
+    /// [`EmbeddedModel::set_reference_decoding`]) asks for the candle reference.
+    pub fn new(
+        net: LoadedVla,
+        parser: ParserConfig,
+        gen: GenerationConfig,
+    ) -> Result<EmbeddedModel> {
         let span_ids = span_tokens(&net);
-        EmbeddedModel {
+        let engine = Engine::new(&net)?;
+        Ok(EmbeddedModel {
             counters: CallCounters::default(),
             net,
+            engine,
             reasoner: None,
+            reasoner_engine: None,
+            reference: std::env::var("ADANAV_REFERENCE_DECODER").is_ok_and(|v| v == "1"),
             parser,
             gen,
             span_ids,
             slots: Vec::new(),
-        }
+        })
+    }
+
+    /// Decode slot by slot with candle's [`super::vla::Vla::generate_copy`] (`true`) or with
+    /// the batched engine (`false`, the default). The two agree to float rounding (tests).
+    pub fn set_reference_decoding(&mut self, on: bool) {
+        self.reference = on;
     }
 
     /// Loads a checkpoint directory (`adanav pretrain --out`) with the NaVILA parser at the
@@ -225,7 +274,7 @@ impl EmbeddedModel {
     /// [`REASONER_DIR`] subdirectory sends its reasoning calls to that network.
     pub fn from_checkpoint(dir: &std::path::Path) -> Result<EmbeddedModel> {
         let net = super::checkpoint::load_checkpoint(dir)?;
-        let model = EmbeddedModel::new(net, ParserConfig::default(), GenerationConfig::default());
+        let model = EmbeddedModel::new(net, ParserConfig::default(), GenerationConfig::default())?;
         let reasoner = dir.join(REASONER_DIR);
         if reasoner.join(super::checkpoint::CONFIG_FILE).is_file() {
             return model.with_reasoner_dir(&reasoner);
@@ -282,6 +331,7 @@ impl EmbeddedModel {
             );
         }
         self.span_ids = span_tokens(&reasoner);
+        self.reasoner_engine = Some(Engine::new(&reasoner)?);
         self.reasoner = Some(reasoner);
         Ok(self)
     }
@@ -421,6 +471,7 @@ impl EmbeddedModel {
     fn push_frame(
         net: &LoadedVla,
         reasoner: Option<&LoadedVla>,
+        counters: &CallCounters,
         slot: &mut Slot,
         frame: &RgbFrame,
     ) -> Result<()> {
@@ -429,7 +480,8 @@ impl EmbeddedModel {
             slot.executed.push(ids);
         }
         let current = encode_frame(net, &mut slot.seen, frame)?;
-        slot.obs_features = current.i(0)?.mean(0)?.to_vec1::<f32>()?;
+        counters.add_flops(Task::Act, vision_flops(net.vla.config(), 1));
+        slot.obs_features = current;
         if reasoner.is_some() {
             slot.reasoner_frames.raw.push(frame.clone());
             slot.reasoner_frames.hist.push(None);
@@ -439,7 +491,12 @@ impl EmbeddedModel {
 
     /// The reasoner's frame cache for a call of `task`: the frames it reads, encoded by the
     /// reasoner's vision encoder in one batch where not yet encoded.
-    fn reasoner_view(r: &LoadedVla, slot: &mut Slot, task: Task) -> Result<FrameCache> {
+    fn reasoner_view(
+        r: &LoadedVla,
+        counters: &CallCounters,
+        slot: &mut Slot,
+        task: Task,
+    ) -> Result<FrameCache> {
         let rf = &mut slot.reasoner_frames;
         let n = rf.raw.len();
         if n == 0 {
@@ -458,12 +515,13 @@ impl EmbeddedModel {
         let vla = &r.vla;
         let px = vla.vision().pixels(&batch, vla.device())?;
         let tok = vla.vision().forward(&px)?;
+        counters.add_flops(task, vision_flops(vla.config(), batch.len()));
         for (k, &i) in missing.iter().enumerate() {
-            rf.hist[i] = Some(tok.history.i(k)?);
+            rf.hist[i] = Some(host_vec(&tok.history.i(k)?)?);
         }
         let last = missing.len();
         if rf.hist[n - 1].is_none() {
-            rf.hist[n - 1] = Some(tok.history.i(last)?);
+            rf.hist[n - 1] = Some(host_vec(&tok.history.i(last)?)?);
         }
         // The call reads only `idx` and the current frame; the others stay unencoded.
         let frames = (0..n)
@@ -474,16 +532,353 @@ impl EmbeddedModel {
             .collect();
         Ok(FrameCache {
             frames,
-            current: Some(tok.current.narrow(0, last, 1)?),
+            current: Some(host_vec(&tok.current.i(last)?)?),
         })
     }
 
-    /// Runs one call for one slot: the generated ids and per-token logits.
+    /// The prompt of one call of `task` for `slot` over the frames `seen`, and the
+    /// history frames it reads (by index into `seen`).
+    fn prompt(
+        net: &LoadedVla,
+        slot: &Slot,
+        seen: &FrameCache,
+        task: Task,
+    ) -> Result<(super::vla::Sequence, Vec<usize>)> {
+        let cfg = net.vla.config();
+        if seen.current.is_none() {
+            return Err(ModelError::Tensor(
+                "a call before any frame was seen".into(),
+            ));
+        }
+        let n_prev = seen.frames.len().saturating_sub(1);
+        let idx = history_indices(cfg, task, n_prev);
+        let refs: Vec<FrameRef> = idx
+            .iter()
+            .enumerate()
+            .map(|(k, &i)| FrameRef {
+                frame: k,
+                step: seen.frames[i].step,
+            })
+            .collect();
+        let now = FrameRef {
+            frame: 0,
+            step: seen.frames.len().saturating_sub(1),
+        };
+        let fixed = prompt_len(
+            cfg,
+            slot.instruction.len(),
+            slot.memory.token_len(),
+            refs.len(),
+        );
+        let actions = action_window(cfg, task, fixed, &slot.executed);
+        let prompt = build_prompt(
+            net.tokenizer.special(),
+            &slot.instruction,
+            &slot.memory,
+            &actions,
+            &refs,
+            now,
+            task,
+        );
+        Ok((prompt, idx))
+    }
+
+    /// The history-frame tokens `idx` of `seen`.
+    fn history_of<'f>(seen: &'f FrameCache, idx: &[usize]) -> Result<Vec<&'f [f32]>> {
+        idx.iter()
+            .map(|&i| {
+                seen.frames[i]
+                    .hist
+                    .as_deref()
+                    .ok_or_else(|| ModelError::Tensor(format!("frame {i} was not encoded")))
+            })
+            .collect()
+    }
+
+    /// Runs one batch of calls on the engine ([`EmbeddedModel::call_batch`]) or, with
+    /// `reference`, slot by slot on candle; errors name the episode.
+    #[allow(clippy::too_many_arguments)]
+    fn run_calls(
+        net: &LoadedVla,
+        engine: &Engine,
+        counters: &CallCounters,
+        gen: GenerationConfig,
+        spans: Option<SpanIds>,
+        items: &mut [(&mut Slot, Task)],
+        reasoner: bool,
+        reference: bool,
+    ) -> adanav::Result<Vec<(Vec<u32>, Vec<Vec<f32>>)>> {
+        let call = match items.first().map(|i| i.1) {
+            Some(Task::Reason(_)) => "reason",
+            _ => "act",
+        };
+        if reference {
+            return items
+                .iter_mut()
+                .map(|(slot, task)| {
+                    Self::call_reference(net, counters, gen, spans, slot, *task, reasoner)
+                        .map_err(|e| core_err(call, &slot.episode_id, e))
+                })
+                .collect();
+        }
+        let episode = items
+            .first()
+            .map(|i| i.0.episode_id.clone())
+            .unwrap_or_default();
+        SCRATCH
+            .with(|s| {
+                let mut scratch = s.borrow_mut();
+                Self::call_batch(
+                    net,
+                    engine,
+                    counters,
+                    gen,
+                    spans,
+                    items,
+                    reasoner,
+                    &mut scratch,
+                )
+            })
+            .map_err(|(eid, e)| core_err(call, eid.as_deref().unwrap_or(&episode), e))
+    }
+
+    /// Runs the calls of one batch (one task kind, each slot once) on the engine: the
+    /// prompt prefixes each slot's cache lacks, then every prompt's remaining rows, then the
+    /// decoding steps, each stage one batched forward over the slots still decoding.
+    /// Returns each call's generated ids and per-token logits.
     /// `spans`: constrain the clause after "now :" to an instruction span.
-    /// `reasoner`: the call runs on the separate reasoner `net` and reads its view of
+    /// `reasoner`: the calls run on the separate reasoner `net` and read its view of
     /// the frames.
     #[allow(clippy::too_many_arguments)]
-    fn call(
+    fn call_batch(
+        net: &LoadedVla,
+        engine: &Engine,
+        counters: &CallCounters,
+        gen: GenerationConfig,
+        spans: Option<SpanIds>,
+        items: &mut [(&mut Slot, Task)],
+        reasoner: bool,
+        scratch: &mut Scratch,
+    ) -> std::result::Result<Vec<(Vec<u32>, Vec<Vec<f32>>)>, (Option<String>, ModelError)> {
+        let batch = |e: ModelError| (None, e);
+        let t0 = Instant::now();
+        let flops0 = engine.flops();
+        let cfg = net.vla.config();
+        let d = engine.d();
+        let special = net.tokenizer.special();
+        let eos = special.eos;
+        let n = items.len();
+        // Stage 1: prompts; prefix rows where a slot's cache lacks them.
+        let mut suffixes: Vec<Vec<f32>> = Vec::with_capacity(n);
+        let mut positions = Vec::with_capacity(n);
+        let mut prefix_rows: Vec<(usize, Vec<u32>, Vec<f32>)> = Vec::new();
+        for (k, (slot, task)) in items.iter_mut().enumerate() {
+            let eid = slot.episode_id.clone();
+            let mut stage1 = || -> Result<()> {
+                let view;
+                let seen = if reasoner {
+                    view = Self::reasoner_view(net, counters, slot, *task)?;
+                    &view
+                } else {
+                    &slot.seen
+                };
+                let (prompt, idx) = Self::prompt(net, slot, seen, *task)?;
+                let hist = Self::history_of(seen, &idx)?;
+                let current = seen.current.as_deref().unwrap_or_default();
+                let frames = HostFrames {
+                    current,
+                    history: &hist,
+                };
+                positions.push(net.vla.seq_len(&prompt));
+                // The prefix: <bos> instruction <mem> memory, the head of the first piece.
+                let plen = 2 + slot.instruction.len() + slot.memory.token_len();
+                let mut pieces = prompt;
+                let head = match pieces.first_mut() {
+                    Some(Piece::Text(ids)) if ids.len() >= plen => ids,
+                    _ => {
+                        return Err(ModelError::Tensor(
+                            "a prompt that does not start with its text prefix".into(),
+                        ))
+                    }
+                };
+                let rest = head.split_off(plen);
+                let prefix = std::mem::replace(head, rest);
+                let cache = if reasoner {
+                    &mut slot.reasoner_cache
+                } else {
+                    &mut slot.cache
+                };
+                let todo = cache.sync_prefix(&prefix, d);
+                if !todo.is_empty() {
+                    let mut x = Vec::new();
+                    engine.embed(&[Piece::Text(todo.clone())], &frames, cache.len(), &mut x)?;
+                    prefix_rows.push((k, todo, x));
+                }
+                let mut x = Vec::new();
+                engine.embed(&pieces, &frames, plen, &mut x)?;
+                suffixes.push(x);
+                Ok(())
+            };
+            stage1().map_err(|e| (Some(eid), e))?;
+        }
+        if !prefix_rows.is_empty() {
+            let mut caches = caches_of(items, reasoner);
+            let mut segs: Vec<Segment> = prefix_rows
+                .into_iter()
+                .filter_map(|(k, ids, x)| {
+                    caches[k].take().map(|cache| Segment {
+                        cache,
+                        x,
+                        prefix_ids: Some(ids),
+                    })
+                })
+                .collect();
+            engine.forward(&mut segs, scratch).map_err(batch)?;
+        }
+        // Stage 2: the rest of every prompt; each slot's last row starts its decoding.
+        let lens: Vec<usize> = suffixes.iter().map(|x| x.len() / d).collect();
+        let out = {
+            let caches = caches_of(items, reasoner);
+            let mut segs: Vec<Segment> = caches
+                .into_iter()
+                .zip(suffixes)
+                .filter_map(|(c, x)| {
+                    c.map(|cache| Segment {
+                        cache,
+                        x,
+                        prefix_ids: None,
+                    })
+                })
+                .collect();
+            engine.forward(&mut segs, scratch).map_err(batch)?
+        };
+        let mut last: Vec<Vec<f32>> = Vec::with_capacity(n);
+        let mut end = 0;
+        for len in lens {
+            end += len;
+            if len == 0 {
+                return Err(batch(ModelError::Tensor("an empty prompt".into())));
+            }
+            last.push(out[(end - 1) * d..end * d].to_vec());
+        }
+        // The copy source of reasoning calls: the instruction's final hidden states.
+        let instructions: Vec<Vec<u32>> =
+            items.iter().map(|(s, _)| s.instruction.clone()).collect();
+        let mut copy: Vec<Option<Vec<f32>>> = Vec::with_capacity(n);
+        for ((slot, task), ids) in items.iter().zip(&instructions) {
+            let c = if reasoner {
+                &slot.reasoner_cache
+            } else {
+                &slot.cache
+            };
+            copy.push(
+                (matches!(task, Task::Reason(_)) && engine.has_copy_head() && !ids.is_empty())
+                    .then(|| c.prefix_hidden(INSTRUCTION_START, ids.len(), d))
+                    .flatten()
+                    .map(<[f32]>::to_vec),
+            );
+        }
+        let mut constraint: Vec<Option<SpanConstraint>> = instructions
+            .iter()
+            .map(|ids| spans.map(|(trigger, end)| SpanConstraint::new(ids, trigger, end)))
+            .collect();
+        let max: Vec<usize> = items
+            .iter()
+            .map(|(_, task)| match task {
+                Task::Act => cfg.max_action_tokens,
+                Task::Reason(_) => cfg.max_reason_tokens,
+            })
+            .collect();
+        let mut ids: Vec<Vec<u32>> = vec![Vec::new(); n];
+        let mut logits_of: Vec<Vec<Vec<f32>>> = vec![Vec::new(); n];
+        let mut live: Vec<usize> = (0..n).filter(|&k| max[k] > 0).collect();
+        // Stage 3: decoding, all live slots' next tokens in one forward per step.
+        while !live.is_empty() {
+            let rows: Vec<f32> = live.iter().flat_map(|&k| last[k].iter().copied()).collect();
+            let vocab = engine.logits(&rows);
+            let v = engine.vocab();
+            let mut fed: Vec<(usize, u32)> = Vec::with_capacity(live.len());
+            for (a, &k) in live.iter().enumerate() {
+                let mut lg = vocab[a * v..(a + 1) * v].to_vec();
+                if let Some(keys) = &copy[k] {
+                    if let Some(mixed) = engine.copy_mixture(&last[k], keys, &instructions[k], &lg)
+                    {
+                        lg = mixed;
+                    }
+                }
+                let masked = constraint[k].as_ref().and_then(|c| c.masked(&lg));
+                let pickfrom = masked.as_deref().unwrap_or(&lg);
+                let next = if gen.temperature <= 0.0 {
+                    argmax(pickfrom)
+                } else {
+                    sample(pickfrom, gen.temperature, &mut items[k].0.rng)
+                };
+                if let Some(c) = constraint[k].as_mut() {
+                    c.advance(next);
+                }
+                logits_of[k].push(lg);
+                if next == eos {
+                    continue;
+                }
+                ids[k].push(next);
+                let pos = cache_mut(items[k].0, reasoner).len();
+                if ids[k].len() < max[k] && pos < cfg.max_seq {
+                    fed.push((k, next));
+                }
+            }
+            if fed.is_empty() {
+                break;
+            }
+            let mut xs = Vec::with_capacity(fed.len());
+            for &(k, next) in &fed {
+                let mut x = Vec::with_capacity(d);
+                let pos = cache_mut(items[k].0, reasoner).len();
+                let frames = HostFrames {
+                    current: &[],
+                    history: &[],
+                };
+                engine
+                    .embed(&[Piece::Text(vec![next])], &frames, pos, &mut x)
+                    .map_err(batch)?;
+                xs.push(x);
+            }
+            let mut caches = caches_of(items, reasoner);
+            let mut segs: Vec<Segment> = fed
+                .iter()
+                .zip(xs)
+                .filter_map(|(&(k, _), x)| {
+                    caches[k].take().map(|cache| Segment {
+                        cache,
+                        x,
+                        prefix_ids: None,
+                    })
+                })
+                .collect();
+            let h = engine.forward(&mut segs, scratch).map_err(batch)?;
+            drop(segs);
+            for (a, &(k, _)) in fed.iter().enumerate() {
+                last[k] = h[a * d..(a + 1) * d].to_vec();
+            }
+            live = fed.iter().map(|f| f.0).collect();
+        }
+        // The prompts' rows leave the caches; the prefixes stay for the next call.
+        for (slot, _) in items.iter_mut() {
+            cache_mut(slot, reasoner).rewind(d);
+        }
+        let secs = t0.elapsed().as_secs_f64() / n.max(1) as f64;
+        let flops = (engine.flops() - flops0) / n.max(1) as u64;
+        for (k, (_, task)) in items.iter().enumerate() {
+            // Decoded tokens: the text and its EOS (a text cut at `max` has none).
+            let decoded = (ids[k].len() + 1).min(max[k]);
+            counters.add(*task, positions[k], decoded, secs, flops);
+        }
+        Ok(ids.into_iter().zip(logits_of).collect())
+    }
+
+    /// Runs one call for one slot with candle's [`super::vla::Vla::generate_copy`] (the
+    /// reference the engine is checked against): the generated ids and per-token logits.
+    #[allow(clippy::too_many_arguments)]
+    fn call_reference(
         net: &LoadedVla,
         counters: &CallCounters,
         gen: GenerationConfig,
@@ -498,70 +893,22 @@ impl EmbeddedModel {
         let special = net.tokenizer.special();
         let view;
         let seen = if reasoner {
-            view = Self::reasoner_view(net, slot, task)?;
+            view = Self::reasoner_view(net, counters, slot, task)?;
             &view
         } else {
             &slot.seen
         };
-        let current = seen
-            .current
-            .clone()
-            .ok_or_else(|| ModelError::Tensor("a call before any frame was seen".into()))?;
-        let n_prev = seen.frames.len().saturating_sub(1);
-        let idx = history_indices(cfg, task, n_prev);
-        let (hist_tokens, refs): (Tensor, Vec<FrameRef>) = if idx.is_empty() {
-            let d = cfg.d_model;
-            (
-                Tensor::zeros(
-                    (0, cfg.history_tokens(), d),
-                    candle_core::DType::F32,
-                    vla.device(),
-                )?,
-                Vec::new(),
-            )
-        } else {
-            let hs: Vec<&Tensor> = idx
-                .iter()
-                .map(|&i| {
-                    seen.frames[i]
-                        .hist
-                        .as_ref()
-                        .ok_or_else(|| ModelError::Tensor(format!("frame {i} was not encoded")))
-                })
-                .collect::<Result<_>>()?;
-            let refs = idx
-                .iter()
-                .enumerate()
-                .map(|(k, &i)| FrameRef {
-                    frame: k,
-                    step: seen.frames[i].step,
-                })
-                .collect();
-            (Tensor::stack(&hs, 0)?, refs)
-        };
-        let now = FrameRef {
-            frame: 0,
-            step: seen.frames.len().saturating_sub(1),
-        };
-        let fixed = prompt_len(
-            cfg,
-            slot.instruction.len(),
-            slot.memory.token_len(),
-            refs.len(),
-        );
-        let actions = action_window(cfg, task, fixed, &slot.executed);
-        let prompt = build_prompt(
-            special,
-            &slot.instruction,
-            &slot.memory,
-            &actions,
-            &refs,
-            now,
-            task,
-        );
+        let (prompt, idx) = Self::prompt(net, slot, seen, task)?;
+        let d = cfg.d_model;
+        let dev = vla.device();
+        let hist: Vec<f32> = Self::history_of(seen, &idx)?.concat();
         let frames = FrameTokens {
-            current,
-            history: hist_tokens,
+            current: Tensor::from_vec(
+                seen.current.clone().unwrap_or_default(),
+                (1, cfg.current_tokens(), d),
+                dev,
+            )?,
+            history: Tensor::from_vec(hist, (idx.len(), cfg.history_tokens(), d), dev)?,
         };
         let max = match task {
             Task::Act => cfg.max_action_tokens,
@@ -591,11 +938,52 @@ impl EmbeddedModel {
         });
         let prompt_positions = vla.seq_len(&prompt);
         let out = vla.generate_copy(&prompt, Some(&frames), special.eos, max, &mut pick, copy)?;
-        // Decoded tokens: the text and its EOS (a text cut at `max` has none).
         let decoded = (out.0.len() + 1).min(max);
-        counters.add(task, prompt_positions, decoded, t0);
+        counters.add(
+            task,
+            prompt_positions,
+            decoded,
+            t0.elapsed().as_secs_f64(),
+            0,
+        );
         Ok(out)
     }
+}
+
+/// The cache a call on the action network (`reasoner = false`) or the reasoner uses.
+fn cache_mut(slot: &mut Slot, reasoner: bool) -> &mut SeqCache {
+    if reasoner {
+        &mut slot.reasoner_cache
+    } else {
+        &mut slot.cache
+    }
+}
+
+/// Every item's cache, each taken at most once.
+fn caches_of<'s>(
+    items: &'s mut [(&mut Slot, Task)],
+    reasoner: bool,
+) -> Vec<Option<&'s mut SeqCache>> {
+    items
+        .iter_mut()
+        .map(|(s, _)| Some(cache_mut(s, reasoner)))
+        .collect()
+}
+
+/// Floating-point operations of encoding `frames` frames (patch MLP, pooling, the two
+/// projections).
+fn vision_flops(cfg: &super::config::VlaConfig, frames: usize) -> u64 {
+    let p = cfg.patch;
+    let cells = (cfg.image_width as usize / p) * (cfg.image_height as usize / p);
+    let [a, c] = cfg.patch_dims;
+    let per = 2 * cells * (3 * p * p * a + a * c)
+        + cells * c * 2
+        + 2 * (cfg.current_tokens() + cfg.history_tokens()) * c * cfg.d_model;
+    (frames * per) as u64
+}
+
+fn host_vec(t: &Tensor) -> Result<Vec<f32>> {
+    Ok(t.flatten_all()?.to_vec1::<f32>()?)
 }
 
 /// Subdirectory of a checkpoint that holds its separate reasoner (a checkpoint of its own).
@@ -622,18 +1010,21 @@ fn net_identity(net: &LoadedVla) -> Result<(String, String)> {
 }
 
 /// Encodes `frame` with `net`'s vision encoder and appends it to `cache` as the newest
-/// frame; returns its current-frame tokens.
-fn encode_frame(net: &LoadedVla, cache: &mut FrameCache, frame: &RgbFrame) -> Result<Tensor> {
+/// frame; returns the mean of its current-frame tokens (the UAR block's observation
+/// features).
+fn encode_frame(net: &LoadedVla, cache: &mut FrameCache, frame: &RgbFrame) -> Result<Vec<f32>> {
     let vla = &net.vla;
     let px = vla.vision().pixels(&[frame], vla.device())?;
     let tok = vla.vision().forward(&px)?;
     let step = cache.frames.len();
     cache.frames.push(CachedFrame {
-        hist: Some(tok.history.i(0)?),
+        hist: Some(host_vec(&tok.history.i(0)?)?),
         step,
     });
-    cache.current = Some(tok.current.clone());
-    Ok(tok.current)
+    let current = tok.current.i(0)?;
+    let features = current.mean(0)?.to_vec1::<f32>()?;
+    cache.current = Some(host_vec(&current)?);
+    Ok(features)
 }
 
 /// The ids of "now", ":" and "." that [`SpanConstraint`] needs, `None` where the vocabulary
@@ -690,8 +1081,8 @@ pub fn slot_threads() -> usize {
 }
 
 /// Runs `f` for each `(slot, request)` on [`slot_threads`] threads (slots are disjoint, so
-/// each call owns its slot) and returns the outputs in request order. A slot requested twice or out
-/// of range is an error of `call`; a failing slot's error names its episode.
+/// each call owns its slot) and returns the outputs in request order. A slot requested twice
+/// or out of range is an error of `call`; a failing slot's error names its episode.
 fn run_slots<T, O, F>(
     slots: &mut [Slot],
     requests: Vec<(usize, T)>,
@@ -702,6 +1093,31 @@ where
     T: Send,
     O: Send,
     F: Fn(&mut Slot, T) -> Result<O> + Sync,
+{
+    run_slot_batches(slots, requests, call, |batch| {
+        batch
+            .into_iter()
+            .map(|(slot, t)| {
+                let eid = slot.episode_id.clone();
+                f(slot, t).map_err(|e| core_err(call, &eid, e))
+            })
+            .collect()
+    })
+}
+
+/// Splits the requested slots into [`slot_threads`] contiguous batches, runs `f` once per
+/// batch on its own thread (so a batch's slots can share each forward pass) and returns the
+/// outputs in request order; `f` returns one output per batch entry, in batch order.
+fn run_slot_batches<T, O, F>(
+    slots: &mut [Slot],
+    requests: Vec<(usize, T)>,
+    call: &'static str,
+    f: F,
+) -> adanav::Result<Vec<O>>
+where
+    T: Send,
+    O: Send,
+    F: Fn(Vec<(&mut Slot, T)>) -> adanav::Result<Vec<O>> + Sync,
 {
     let n = requests.len();
     let mut order: Vec<(usize, usize, T)> = requests
@@ -728,17 +1144,17 @@ where
             }
         }
     }
-    let run = |chunk: Vec<(&mut Slot, usize, T)>| -> Vec<(usize, adanav::Result<O>)> {
-        chunk
-            .into_iter()
-            .map(|(slot, k, t)| {
-                let eid = slot.episode_id.clone();
-                (k, f(slot, t).map_err(|e| core_err(call, &eid, e)))
-            })
-            .collect()
+    let run = |chunk: Vec<(&mut Slot, usize, T)>| -> adanav::Result<Vec<(usize, O)>> {
+        let (keys, batch): (Vec<usize>, Vec<(&mut Slot, T)>) =
+            chunk.into_iter().map(|(s, k, t)| (k, (s, t))).unzip();
+        let outs = f(batch)?;
+        if outs.len() != keys.len() {
+            return Err(adanav::CoreError::config(call, "a request got no output"));
+        }
+        Ok(keys.into_iter().zip(outs).collect())
     };
     // Contiguous chunks of slots on scoped OS threads; candle's own products stay on one
-    // thread each (see `configure_inference_threads`), so the cores serve whole slots.
+    // thread each (see `configure_inference_threads`), so the cores serve whole batches.
     let threads = slot_threads().min(work.len()).max(1);
     let per = work.len().div_ceil(threads);
     let mut chunks: Vec<Vec<(&mut Slot, usize, T)>> = Vec::with_capacity(threads);
@@ -746,17 +1162,17 @@ where
     for _ in 0..threads {
         chunks.push(rest.by_ref().take(per).collect());
     }
-    let results: Vec<(usize, adanav::Result<O>)> = if chunks.len() <= 1 {
-        chunks.into_iter().flat_map(run).collect()
+    let results: Vec<adanav::Result<Vec<(usize, O)>>> = if chunks.len() <= 1 {
+        chunks.into_iter().map(run).collect()
     } else {
         std::thread::scope(|scope| {
             let mut chunks = chunks.into_iter();
             let first = chunks.next().unwrap_or_default();
             let handles: Vec<_> = chunks.map(|c| scope.spawn(|| run(c))).collect();
-            let mut all = run(first);
+            let mut all = vec![run(first)];
             for h in handles {
                 match h.join() {
-                    Ok(r) => all.extend(r),
+                    Ok(r) => all.push(r),
                     Err(p) => std::panic::resume_unwind(p),
                 }
             }
@@ -764,12 +1180,19 @@ where
         })
     };
     let mut outs: Vec<Option<O>> = (0..n).map(|_| None).collect();
-    for (k, r) in results {
-        outs[k] = Some(r?);
+    for r in results {
+        for (k, o) in r? {
+            outs[k] = Some(o);
+        }
     }
     outs.into_iter()
         .map(|o| o.ok_or_else(|| adanav::CoreError::config(call, "a request got no output")))
         .collect()
+}
+
+thread_local! {
+    /// Each slot thread's engine buffers, reused across calls.
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
 }
 
 impl NavModel for EmbeddedModel {
@@ -814,6 +1237,8 @@ impl NavModel for EmbeddedModel {
             instr_features,
             seen: FrameCache::default(),
             reasoner_frames: ReasonerFrames::default(),
+            cache: SeqCache::default(),
+            reasoner_cache: SeqCache::default(),
             obs_features: vec![0.0; cfg.d_model],
             memory: Memory::default(),
             executed: Vec::new(),
@@ -831,68 +1256,111 @@ impl NavModel for EmbeddedModel {
 
     fn act(&mut self, requests: &[ActRequest<'_, RgbFrame>]) -> adanav::Result<Vec<ActOutput>> {
         let net = &self.net;
+        let engine = &self.engine;
         let counters = &self.counters;
         let reasoner = self.reasoner.as_ref();
         let gen = self.gen;
         let parser = &self.parser;
+        let reference = self.reference;
         let reqs = requests.iter().map(|r| (r.slot, r.obs)).collect();
-        run_slots(&mut self.slots, reqs, "act", |slot, obs| {
+        run_slot_batches(&mut self.slots, reqs, "act", |batch| {
             let t0 = Instant::now();
-            if slot.reasoned {
-                slot.reasoned = false;
-            } else {
-                Self::push_frame(net, reasoner, slot, obs)?;
-            }
-            let (ids, logits) = Self::call(net, counters, gen, None, slot, Task::Act, false)?;
-            let text = net.tokenizer.decode(&ids)?;
-            let parsed = parse_action(&text, parser);
-            // What a failed parse leaves unexecuted is not history.
-            slot.pending = if parsed.failed {
-                None
-            } else {
-                action_history_ids(&net.tokenizer, &text)?
-            };
-            let dists: Vec<Vec<f32>> = logits.into_iter().take(ids.len().max(1)).collect();
-            Ok(ActOutput {
-                actions: if parsed.failed {
-                    Vec::new()
+            let mut items: Vec<(&mut Slot, Task)> = Vec::with_capacity(batch.len());
+            for (slot, obs) in batch {
+                if slot.reasoned {
+                    slot.reasoned = false;
                 } else {
-                    parsed.actions
-                },
-                text,
-                distributions: TokenDistributions::FullLogits(dists),
-                obs_features: slot.obs_features.clone(),
-                instr_features: slot.instr_features.clone(),
-                tokens: (ids.len() + 1) as u32,
-                wall_ms: t0.elapsed().as_secs_f64() * 1e3,
-            })
+                    Self::push_frame(net, reasoner, counters, slot, obs)
+                        .map_err(|e| core_err("act", &slot.episode_id, e))?;
+                }
+                items.push((slot, Task::Act));
+            }
+            let outs = Self::run_calls(
+                net, engine, counters, gen, None, &mut items, false, reference,
+            )?;
+            let wall_ms = t0.elapsed().as_secs_f64() * 1e3 / items.len().max(1) as f64;
+            items
+                .into_iter()
+                .zip(outs)
+                .map(|((slot, _), (ids, logits))| {
+                    let err = |e| core_err("act", &slot.episode_id, e);
+                    let text = net.tokenizer.decode(&ids).map_err(err)?;
+                    let parsed = parse_action(&text, parser);
+                    // What a failed parse leaves unexecuted is not history.
+                    slot.pending = if parsed.failed {
+                        None
+                    } else {
+                        action_history_ids(&net.tokenizer, &text)
+                            .map_err(|e| core_err("act", &slot.episode_id, e))?
+                    };
+                    let dists: Vec<Vec<f32>> = logits.into_iter().take(ids.len().max(1)).collect();
+                    Ok(ActOutput {
+                        actions: if parsed.failed {
+                            Vec::new()
+                        } else {
+                            parsed.actions
+                        },
+                        text,
+                        distributions: TokenDistributions::FullLogits(dists),
+                        obs_features: slot.obs_features.clone(),
+                        instr_features: slot.instr_features.clone(),
+                        tokens: (ids.len() + 1) as u32,
+                        wall_ms,
+                    })
+                })
+                .collect()
         })
     }
 
     fn reason(&mut self, requests: &[ReasonRequest]) -> adanav::Result<Vec<ReasonOutput>> {
         // A separate reasoner writes the text; the memory it updates is the slot's, which
         // both networks read.
-        let (net, on_reasoner) = match &self.reasoner {
-            Some(r) => (r, true),
-            None => (&self.net, false),
+        let (net, engine, on_reasoner) = match (&self.reasoner, &self.reasoner_engine) {
+            (Some(r), Some(e)) => (r, e, true),
+            _ => (&self.net, &self.engine, false),
         };
         let counters = &self.counters;
         let gen = self.gen;
+        let reference = self.reference;
         let spans = self.span_ids.filter(|_| gen.instruction_spans);
         let reqs = requests.iter().map(|r| (r.slot, r.mode)).collect();
-        run_slots(&mut self.slots, reqs, "reason", |slot, mode| {
+        run_slot_batches(&mut self.slots, reqs, "reason", |batch| {
             let t0 = Instant::now();
-            let task = Task::Reason(mode);
-            let (ids, _) = Self::call(net, counters, gen, spans, slot, task, on_reasoner)?;
-            let text = net.tokenizer.decode(&ids)?;
-            let tokens = (ids.len() + 1) as u32;
-            slot.memory.set(mode, ids);
-            slot.reasoned = true;
-            Ok(ReasonOutput {
-                text,
-                tokens,
-                wall_ms: t0.elapsed().as_secs_f64() * 1e3,
-            })
+            let modes: Vec<_> = batch.iter().map(|(_, m)| *m).collect();
+            let mut items: Vec<(&mut Slot, Task)> = batch
+                .into_iter()
+                .map(|(s, mode)| (s, Task::Reason(mode)))
+                .collect();
+            let outs = Self::run_calls(
+                net,
+                engine,
+                counters,
+                gen,
+                spans,
+                &mut items,
+                on_reasoner,
+                reference,
+            )?;
+            let wall_ms = t0.elapsed().as_secs_f64() * 1e3 / items.len().max(1) as f64;
+            items
+                .into_iter()
+                .zip(outs)
+                .zip(modes)
+                .map(|(((slot, _), (ids, _)), mode)| {
+                    let text = net
+                        .tokenizer
+                        .decode(&ids)
+                        .map_err(|e| core_err("reason", &slot.episode_id, e))?;
+                    let tokens = (ids.len() + 1) as u32;
+                    slot.memory.set(mode, ids);
+                    slot.reasoned = true;
+                    Ok(ReasonOutput {
+                        text,
+                        tokens,
+                        wall_ms,
+                    })
+                })
+                .collect()
         })
     }
 
@@ -903,10 +1371,11 @@ impl NavModel for EmbeddedModel {
     fn observe_all(&mut self, requests: &[ActRequest<'_, RgbFrame>]) -> adanav::Result<()> {
         let net = &self.net;
         let reasoner = self.reasoner.as_ref();
+        let counters = &self.counters;
         let reqs = requests.iter().map(|r| (r.slot, r.obs)).collect();
         run_slots(&mut self.slots, reqs, "observe", |s, obs| {
             s.reasoned = false;
-            Self::push_frame(net, reasoner, s, obs)
+            Self::push_frame(net, reasoner, counters, s, obs)
         })
         .map(|_| ())
     }
@@ -917,6 +1386,8 @@ impl NavModel for EmbeddedModel {
                 // Drop the cached tensors; the slot is reused only after `begin`.
                 s.seen = FrameCache::default();
                 s.reasoner_frames = ReasonerFrames::default();
+                s.cache = SeqCache::default();
+                s.reasoner_cache = SeqCache::default();
                 s.executed.clear();
                 s.pending = None;
                 s.active = false;
