@@ -35,6 +35,8 @@ enum Command {
     BenchSim(cmd::bench_sim::Args),
     /// Benchmark the embedded model in the agent loop (decision latency, env steps/s).
     BenchModel(cmd::bench_model::Args),
+    /// Benchmark f32 matrix products at the embedded model's shapes (GFLOP/s, the peak).
+    BenchGemm(cmd::bench_gemm::Args),
     /// Score trajectories (VLN-CE r2r inference format) with the VLN-CE metrics.
     Score(cmd::score::Args),
     /// Evaluate the agent loop with a base model (OpenAI-compatible server) on an episodes file.
@@ -82,6 +84,7 @@ fn main() -> ExitCode {
         Command::Render(a) => cmd::render::run(a),
         Command::BenchSim(a) => cmd::bench_sim::run(a),
         Command::BenchModel(a) => cmd::bench_model::run(a),
+        Command::BenchGemm(a) => cmd::bench_gemm::run(a),
         Command::Score(a) => cmd::score::run(a),
         Command::Eval(a) => cmd::eval::run(a),
         Command::Calibrate(a) => cmd::calibrate::run(a),

@@ -116,11 +116,22 @@ struct Summary {
     reasoning_call_prompt: Option<Spread>,
     /// Tokens a reasoning call decodes.
     reasoning_call_decoded: Option<Spread>,
+    /// Millions of floating-point operations per action call (its frame's encoding
+    /// included).
+    action_call_mflops: Option<Spread>,
+    /// Millions per reasoning call.
+    reasoning_call_mflops: Option<Spread>,
+    /// FLOPs per second inside the calls, as a share of one core's peak (each call's time
+    /// is its thread's).
+    action_peak_share: Option<Spread>,
+    reasoning_peak_share: Option<Spread>,
 }
 
 /// Everything `--json` writes: every round's rows and the per-measurement spreads.
 #[derive(Serialize)]
 struct Report {
+    /// One core's practical f32 peak, GFLOP/s (`adanav bench-gemm`'s 384 cube).
+    peak_gflops: f64,
     rounds: Vec<Row>,
     summary: Vec<Summary>,
 }
@@ -135,7 +146,7 @@ struct Measurement {
     name: &'static str,
 }
 
-fn summarise(m: &Measurement, rows: &[&Row]) -> Summary {
+fn summarise(m: &Measurement, rows: &[&Row], peak_gflops: f64) -> Summary {
     // A figure with no decisions of its kind (NaN or zero calls) is not a sample.
     let pick = |f: &dyn Fn(&StepThroughput) -> Option<f64>| {
         Spread::of(
@@ -168,7 +179,20 @@ fn summarise(m: &Measurement, rows: &[&Row]) -> Summary {
         reasoning_call_ms: reason(|c| c.ms_per_call()),
         reasoning_call_prompt: reason(|c| c.prompt_per_call()),
         reasoning_call_decoded: reason(|c| c.generated_per_call()),
+        action_call_mflops: act(|c| c.mflops_per_call()),
+        reasoning_call_mflops: reason(|c| c.mflops_per_call()),
+        action_peak_share: per_call(&move |c: &CallStats| {
+            (c.act.calls > 0).then(|| peak_share(&c.act, peak_gflops))
+        }),
+        reasoning_peak_share: per_call(&move |c: &CallStats| {
+            (c.reason.calls > 0).then(|| peak_share(&c.reason, peak_gflops))
+        }),
     }
+}
+
+/// The FLOP rate inside calls as a share of `peak` GFLOP/s.
+fn peak_share(c: &adanav_model::embedded::CallTotals, peak: f64) -> f64 {
+    c.flops as f64 / c.wall_s.max(1e-12) / 1e9 / peak
 }
 
 #[derive(Serialize)]
@@ -186,6 +210,8 @@ struct Row {
 /// Run the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let mut model = crate::default_model::load(&args.checkpoint)?;
+    let peak = super::bench_gemm::peak_gflops(0.5);
+    println!("one core's f32 peak (384-cube product, engine kernel): {peak:.1} GFLOP/s");
     model.set_generation(GenerationConfig {
         instruction_spans: args.instruction_spans,
         ..GenerationConfig::default()
@@ -210,7 +236,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut rows = Vec::new();
     for round in 1..=args.repeats {
         for run in &runs {
-            rows.push(measure(&mut model, &args, round, run)?);
+            rows.push(measure(&mut model, &args, round, run, peak)?);
         }
     }
     // Rows go round by round in `runs` order, so measurement j's are every len-th from j.
@@ -219,7 +245,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .enumerate()
         .map(|(j, run)| {
             let mine: Vec<&Row> = rows.iter().skip(j).step_by(runs.len()).collect();
-            summarise(run, &mine)
+            summarise(run, &mine, peak)
         })
         .collect();
     if args.repeats > 1 {
@@ -240,10 +266,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             show("ms per reasoning call", &s.reasoning_call_ms);
             show("reasoning call reads", &s.reasoning_call_prompt);
             show("reasoning call decodes", &s.reasoning_call_decoded);
+            show("MFLOP per action call", &s.action_call_mflops);
+            show("MFLOP per reasoning call", &s.reasoning_call_mflops);
+            show("action: share of peak", &s.action_peak_share);
+            show("reasoning: share of peak", &s.reasoning_peak_share);
         }
     }
     if let Some(p) = &args.json {
         let report = Report {
+            peak_gflops: peak,
             rounds: rows,
             summary,
         };
@@ -259,6 +290,7 @@ fn measure(
     args: &Args,
     round: u32,
     run: &Measurement,
+    peak: f64,
 ) -> anyhow::Result<Row> {
     let Measurement {
         what,
@@ -296,11 +328,13 @@ fn measure(
     for (kind, c) in [("action", &calls.act), ("reasoning", &calls.reason)] {
         if c.calls > 0 {
             println!(
-                "  {kind} calls: {} — {:.2} ms, {:.1} prompt positions read, {:.1} tokens decoded per call{}",
+                "  {kind} calls: {} — {:.2} ms, {:.1} prompt positions read, {:.1} tokens decoded, {:.1} MFLOP per call ({:.0} % of one core's peak){}",
                 c.calls,
                 c.ms_per_call(),
                 c.prompt_per_call(),
                 c.generated_per_call(),
+                c.mflops_per_call(),
+                100.0 * peak_share(c, peak),
                 if model.reasoner().is_some() && kind == "reasoning" {
                     " (separate reasoner)"
                 } else {

@@ -1,6 +1,7 @@
 //! Subcommands, one module each.
 
 pub mod ablate;
+pub mod bench_gemm;
 pub mod bench_model;
 pub mod bench_serve;
 pub mod bench_sim;

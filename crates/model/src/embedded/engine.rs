@@ -96,13 +96,16 @@ struct Copy {
     gate_b: f32,
 }
 
-/// One slot's key/value cache: per layer, the keys and values of every position decoded
-/// so far (`[len, d]`, heads side by side), the token ids of the cached prefix and the
-/// final hidden states of its positions (the copy head's source).
+/// One slot's key/value cache: per layer, the keys of every position decoded so far,
+/// transposed (`[d, cap]`: a query's scores over all positions are then sums of contiguous
+/// rows, with no per-position horizontal sum) and the values (`[len, d]`, heads side by
+/// side); the token ids of the cached prefix and the final hidden states of its positions
+/// (the copy head's source).
 #[derive(Debug, Clone, Default)]
 pub struct SeqCache {
-    k: Vec<Vec<f32>>,
+    kt: Vec<Vec<f32>>,
     v: Vec<Vec<f32>>,
+    cap: usize,
     len: usize,
     prefix: Vec<u32>,
     prefix_hidden: Vec<f32>,
@@ -121,7 +124,7 @@ impl SeqCache {
 
     /// Keeps the first `len` positions.
     fn truncate(&mut self, len: usize, d: usize) {
-        for t in self.k.iter_mut().chain(self.v.iter_mut()) {
+        for t in self.v.iter_mut() {
             t.truncate(len * d);
         }
         self.len = self.len.min(len);
@@ -209,7 +212,11 @@ pub struct Engine {
     layers: Vec<Layer>,
     ln_f: Norm,
     copy: Option<Copy>,
-    flops: std::sync::atomic::AtomicU64,
+}
+
+thread_local! {
+    /// FLOPs this thread's engine work ran (every engine on the thread adds to it).
+    static FLOPS: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
 }
 
 fn host(t: &Tensor) -> Result<Vec<f32>> {
@@ -307,7 +314,6 @@ impl Engine {
             layers,
             ln_f: norm("decoder.ln_f")?,
             copy,
-            flops: std::sync::atomic::AtomicU64::new(0),
         })
     }
 
@@ -326,15 +332,15 @@ impl Engine {
         self.copy.is_some()
     }
 
-    /// Floating-point operations of the products, attention and heads run so far (a
-    /// multiply-add counts two).
-    pub fn flops(&self) -> u64 {
-        self.flops.load(std::sync::atomic::Ordering::Relaxed)
+    /// Floating-point operations of the products, attention and heads this thread ran so
+    /// far (a multiply-add counts two); differences between two reads on one thread are
+    /// that thread's work in between.
+    pub fn thread_flops() -> u64 {
+        FLOPS.with(|f| f.get())
     }
 
     fn count(&self, f: u64) {
-        self.flops
-            .fetch_add(f, std::sync::atomic::Ordering::Relaxed);
+        FLOPS.with(|c| c.set(c.get() + f));
     }
 
     /// Embeds `pieces` at positions `offset..`, appending `[t, d]` rows to `out`; the sum
@@ -430,10 +436,11 @@ impl Engine {
         let rows: usize = segs.iter().map(|g| g.x.len() / d).sum();
         let mut x = Vec::with_capacity(rows * d);
         for g in segs.iter_mut() {
-            if g.cache.k.len() != self.layers.len() {
+            if g.cache.kt.len() != self.layers.len() || g.cache.cap != self.max_seq {
                 *g.cache = SeqCache {
-                    k: vec![Vec::new(); self.layers.len()],
+                    kt: vec![vec![0.0; d * self.max_seq]; self.layers.len()],
                     v: vec![Vec::new(); self.layers.len()],
+                    cap: self.max_seq,
                     ..SeqCache::default()
                 };
             }
@@ -513,19 +520,23 @@ impl Engine {
         let d = self.d;
         let hd = d / self.heads;
         let off = cache.len;
+        let cap = cache.cap;
         {
-            let (kc, vc) = (&mut cache.k[li], &mut cache.v[li]);
+            let (kt, vc) = (&mut cache.kt[li], &mut cache.v[li]);
             for i in 0..t {
                 let row = &qkv[(r0 + i) * 3 * d..(r0 + i + 1) * 3 * d];
-                kc.extend_from_slice(&row[d..2 * d]);
+                for (c, &k) in row[d..2 * d].iter().enumerate() {
+                    kt[c * cap + off + i] = k;
+                }
                 vc.extend_from_slice(&row[2 * d..3 * d]);
             }
         }
         let scale = (1.0 / (hd as f64).sqrt()) as f32;
-        let (kc, vc) = (&cache.k[li], &cache.v[li]);
+        let (kt, vc) = (&cache.kt[li], &cache.v[li]);
         let args = AttendArgs {
             qkv,
-            kc,
+            kt,
+            cap,
             vc,
             r0,
             t,
@@ -598,8 +609,10 @@ impl Engine {
 struct AttendArgs<'a> {
     /// `[rows, 3d]`: q, k, v of every row of the forward pass.
     qkv: &'a [f32],
-    /// The segment's cached keys and values, `[len, d]`, its new rows included.
-    kc: &'a [f32],
+    /// The segment's cached keys (`[d, cap]`) and values (`[len, d]`), its new rows
+    /// included.
+    kt: &'a [f32],
+    cap: usize,
     vc: &'a [f32],
     /// The segment's first row in `qkv`, its rows, and the positions cached before them.
     r0: usize,
@@ -644,9 +657,16 @@ fn attend_rows<const FMA: bool>(a: &AttendArgs<'_>, y: &mut [f32], scores: &mut 
         for h in 0..a.heads {
             let qh = &q[h * hd..(h + 1) * hd];
             scores.clear();
-            for j in 0..n {
-                let kj = &a.kc[j * d + h * hd..j * d + (h + 1) * hd];
-                scores.push(dot_impl::<FMA>(qh, kj) * a.scale);
+            scores.resize(n, 0.0);
+            // scores[j] = sum_c q[c] k[c, j], one multiply-add chain per position.
+            for (c, &qc) in qh.iter().enumerate() {
+                let row = &a.kt[(h * hd + c) * a.cap..(h * hd + c) * a.cap + n];
+                for (s, &k) in scores.iter_mut().zip(row) {
+                    *s = fmadd::<FMA>(qc, k, *s);
+                }
+            }
+            for s in scores.iter_mut() {
+                *s *= a.scale;
             }
             softmax_in_place(scores);
             let yh = &mut yr[h * hd..(h + 1) * hd];
@@ -752,7 +772,7 @@ pub fn matmul(x: &[f32], m: usize, k: usize, wt: &[f32], n: usize, out: &mut [f3
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2,fma")]
 unsafe fn matmul_avx512(x: &[f32], m: usize, k: usize, wt: &[f32], n: usize, out: &mut [f32]) {
-    tiled::<32, 6, true>(x, m, k, wt, n, out);
+    tiled::<32, 8, true>(x, m, k, wt, n, out);
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -803,17 +823,18 @@ fn rows<const NB: usize, const R: usize, const FMA: bool>(
     n: usize,
     out: &mut [f32],
 ) {
+    assert!(x.len() >= R * k && wt.len() >= k * n && out.len() >= (R - 1) * n + n);
     let nfull = n / NB * NB;
+    let (xp, wp) = (x.as_ptr(), wt.as_ptr());
     let mut j0 = 0;
     while j0 < nfull {
         let mut acc = [[0f32; NB]; R];
         for kk in 0..k {
-            let w: &[f32; NB] = match wt[kk * n + j0..kk * n + j0 + NB].try_into() {
-                Ok(w) => w,
-                Err(_) => unreachable!("a tile is NB wide"),
-            };
+            // SAFETY: kk < k, j0 + NB <= n and r < R, within the lengths asserted above.
+            let w = unsafe { &*(wp.add(kk * n + j0) as *const [f32; NB]) };
             for (r, a) in acc.iter_mut().enumerate() {
-                let xv = x[r * k + kk];
+                // SAFETY: as above.
+                let xv = unsafe { *xp.add(r * k + kk) };
                 for c in 0..NB {
                     a[c] = fmadd::<FMA>(xv, w[c], a[c]);
                 }

@@ -662,7 +662,7 @@ impl EmbeddedModel {
     ) -> std::result::Result<Vec<(Vec<u32>, Vec<Vec<f32>>)>, (Option<String>, ModelError)> {
         let batch = |e: ModelError| (None, e);
         let t0 = Instant::now();
-        let flops0 = engine.flops();
+        let flops0 = Engine::thread_flops();
         let cfg = net.vla.config();
         let d = engine.d();
         let special = net.tokenizer.special();
@@ -866,7 +866,7 @@ impl EmbeddedModel {
             cache_mut(slot, reasoner).rewind(d);
         }
         let secs = t0.elapsed().as_secs_f64() / n.max(1) as f64;
-        let flops = (engine.flops() - flops0) / n.max(1) as u64;
+        let flops = (Engine::thread_flops() - flops0) / n.max(1) as u64;
         for (k, (_, task)) in items.iter().enumerate() {
             // Decoded tokens: the text and its EOS (a text cut at `max` has none).
             let decoded = (ids[k].len() + 1).min(max[k]);
