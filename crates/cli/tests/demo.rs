@@ -53,6 +53,8 @@ eval_episodes = 3
 batch = 3
 max_steps = 40
 gif_max_frames = 8
+heldout_every = 1
+heldout_episodes = 2
 [train]
 iterations = 2
 episodes_per_iteration = 1
@@ -134,8 +136,30 @@ fn demo_pipeline_writes_a_complete_report_and_resumes() {
         "train/main/checkpoint.json",
         // w/o HP is its own arm, trained without the prior.
         "train/rl_only/checkpoint.json",
+        "plots/heldout_main.png",
+        "plots/heldout_rl_only.png",
     ] {
         assert!(report.join(f).is_file(), "{f} missing");
+    }
+    // The held-out curve: one point per iteration, on val_seen, with its interval.
+    let curve = std::fs::read_to_string(report.join("train/main/heldout.jsonl")).unwrap();
+    let points: Vec<serde_json::Value> = curve
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(points.len(), 2, "{curve}");
+    for (i, p) in points.iter().enumerate() {
+        assert_eq!(p["iteration"], i + 1);
+        assert_eq!(p["episodes"], 2);
+        let (lo, sr, hi) = (
+            p["sr_lo"].as_f64().unwrap(),
+            p["sr"].as_f64().unwrap(),
+            p["sr_hi"].as_f64().unwrap(),
+        );
+        assert!(
+            lo <= sr && sr <= hi && (0.0..=1.0).contains(&lo) && hi <= 1.0,
+            "{p}"
+        );
     }
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(report.join("results.json")).unwrap())

@@ -5,6 +5,8 @@
 //!   episodes' values at that step).
 //! - [`plot_reasoning_histogram`]: Fig. 4a (reasoning calls per trajectory).
 //! - [`plot_mode_by_step`]: Fig. 4b (reasoning invocations per step bin, stacked by mode).
+//! - [`plot_curve`]: a learning curve (e.g. held-out SR by training iteration) with its 95 %
+//!   interval as a band.
 //! - [`plot_hard_share`]: Table 4 as a curve (share of triggers in hard episodes by step,
 //!   from step 1 on as in the paper, with Wilson 95 % error bars, the overall share with its
 //!   Wilson band and the chance level as horizontal lines).
@@ -198,6 +200,83 @@ pub fn plot_entropy_by_step(path: &Path, curves: &EntropyCurves) -> Result<()> {
             .border_style(BLACK)
             .label_font((FAMILY, 14))
             .draw()?;
+        Ok(())
+    })
+}
+
+/// One point of [`plot_curve`]: `y` with its interval `[lo, hi]` at `x`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CurvePoint {
+    /// Abscissa (an iteration).
+    pub x: f64,
+    /// Value.
+    pub y: f64,
+    /// Lower end of its interval.
+    pub lo: f64,
+    /// Upper end.
+    pub hi: f64,
+}
+
+/// A curve with its interval as a shaded band (e.g. held-out SR with Wilson 95 % bounds by
+/// training iteration); `note` goes under the chart.
+pub fn plot_curve(
+    path: &Path,
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    points: &[CurvePoint],
+    note: &str,
+) -> Result<()> {
+    render_png(path, |root| {
+        if points.is_empty() {
+            return no_data(root, title, "no points");
+        }
+        let area = with_note(root, note)?;
+        let x_max = points.iter().map(|p| p.x).fold(0.0, f64::max) * 1.05 + 1.0;
+        let y_max = points
+            .iter()
+            .map(|p| p.hi.max(p.y))
+            .fold(0.0, f64::max)
+            .max(0.05)
+            * 1.15;
+        let mut chart = ChartBuilder::on(&area)
+            .caption(title, (FAMILY, 22))
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0f64..x_max, 0f64..y_max)?;
+        chart
+            .configure_mesh()
+            .x_desc(x_desc)
+            .y_desc(y_desc)
+            .x_label_formatter(&int_label)
+            .axis_desc_style((FAMILY, 16))
+            .label_style((FAMILY, 13))
+            .draw()?;
+        if points.len() >= 2 {
+            let band: Vec<(f64, f64)> = points
+                .iter()
+                .map(|p| (p.x, p.hi))
+                .chain(points.iter().rev().map(|p| (p.x, p.lo)))
+                .collect();
+            chart.draw_series(std::iter::once(Polygon::new(
+                band,
+                SUCCESS_RGB.mix(0.18).filled(),
+            )))?;
+        }
+        chart.draw_series(
+            LineSeries::new(
+                points.iter().map(|p| (p.x, p.y)),
+                SUCCESS_RGB.stroke_width(2),
+            )
+            .point_size(3),
+        )?;
+        for p in points {
+            chart.draw_series(std::iter::once(PathElement::new(
+                vec![(p.x, p.lo), (p.x, p.hi)],
+                SUCCESS_RGB.stroke_width(1),
+            )))?;
+        }
         Ok(())
     })
 }

@@ -61,7 +61,9 @@ fn rate(threads: usize, seconds: f64, flops: f64, f: &(dyn Fn() + Sync)) -> f64 
         return per_thread(0);
     }
     std::thread::scope(|s| {
-        let hs: Vec<_> = (0..threads).map(|i| s.spawn(move || per_thread(i))).collect();
+        let hs: Vec<_> = (0..threads)
+            .map(|i| s.spawn(move || per_thread(i)))
+            .collect();
         hs.into_iter().map(|h| h.join().unwrap_or(0.0)).sum()
     })
 }

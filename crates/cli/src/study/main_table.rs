@@ -11,10 +11,11 @@ use adanav::{CalibrationStatistic, PriorConfig, TrainConfig, TriggerKind};
 use adanav_eval::EpisodeRecord;
 use adanav_model::eval_run::Reasoning;
 use adanav_report::{
-    entropy_by_step, episode_gif, hard_trigger_share, mode_by_step, plot_entropy_by_step,
-    plot_hard_share, plot_mode_by_step, plot_reasoning_histogram, random_matched_rate,
-    reasoning_steps_histogram, write_results_json, write_results_md, Comparison, GifEpisode,
-    GifOptions, Metric, PairedRow, PlotRef, StudyReport, Table, VariantResult,
+    entropy_by_step, episode_gif, hard_trigger_share, mode_by_step, plot_curve,
+    plot_entropy_by_step, plot_hard_share, plot_mode_by_step, plot_reasoning_histogram,
+    random_matched_rate, reasoning_steps_histogram, write_results_json, write_results_md,
+    Comparison, CurvePoint, GifEpisode, GifOptions, Metric, PairedRow, PlotRef, StudyReport, Table,
+    VariantResult,
 };
 
 use super::{split_file, Study};
@@ -362,6 +363,54 @@ pub fn write_main_report(study: &mut Study, main: &MainRun) -> anyhow::Result<()
             hard.excluded_triggers
         ),
     });
+    for arm in super::HELDOUT_ARMS {
+        let run = dir.join("train").join(arm);
+        let points = super::read_heldout(&run.join(super::HELDOUT_FILE))?;
+        if points.is_empty() {
+            continue;
+        }
+        let f = format!("{}/heldout_{arm}.png", adanav_report::PLOTS_DIR);
+        let curve: Vec<CurvePoint> = points
+            .iter()
+            .map(|p| CurvePoint {
+                x: p.iteration as f64,
+                y: 100.0 * p.sr,
+                lo: 100.0 * p.sr_lo,
+                hi: 100.0 * p.sr_hi,
+            })
+            .collect();
+        let listing = points
+            .iter()
+            .map(|p| {
+                format!(
+                    "{}: {:.1} % [{:.1}, {:.1}], {:.2} calls/ep, lambda {:.2}",
+                    p.iteration,
+                    100.0 * p.sr,
+                    100.0 * p.sr_lo,
+                    100.0 * p.sr_hi,
+                    p.calls_per_episode,
+                    p.lambda
+                )
+            })
+            .collect::<Vec<_>>()
+            .join("; ");
+        let n = points[0].episodes;
+        plot_curve(
+            &dir.join(&f),
+            &format!("Held-out SR during training, arm {arm}"),
+            "training iteration",
+            "SR on val_seen (%)",
+            &curve,
+            &format!("{n} val_seen episodes per point; band: Wilson 95 %"),
+        )?;
+        plots.push(PlotRef {
+            file: f,
+            title: format!("Held-out learning curve of the `{arm}` arm"),
+            caption: format!(
+                "The block after each iteration shown, evaluated as AdaNav (at that iteration's lambda) on the first {n} val_seen episodes (never val_unseen). Iteration: SR [Wilson 95 %], reasoning calls per episode, lambda — {listing}."
+            ),
+        });
+    }
     if let Some(p) = write_gif(
         &dir,
         &ada.records,

@@ -36,6 +36,74 @@ use adanav_model::embedded::{EmbeddedModel, GenerationConfig};
 use adanav_model::eval_run::{read_records, run_eval, EvalOptions, LearnedPolicy, Reasoning};
 use adanav_model::{ParserConfig, SimEnvSource};
 
+/// The held-out learning curve of a training arm, one JSON line per point.
+pub const HELDOUT_FILE: &str = "heldout.jsonl";
+
+/// The arms whose held-out curves are drawn: AdaNav's and w/o HP's.
+pub const HELDOUT_ARMS: [&str; 2] = ["main", "rl_only"];
+
+/// One point of the held-out learning curve: the block after `iteration` iterations on
+/// val_seen episodes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HeldoutPoint {
+    /// Iterations trained.
+    pub iteration: usize,
+    /// lambda of the evaluation (the schedule's after `iteration`).
+    pub lambda: f64,
+    /// Episodes evaluated.
+    pub episodes: usize,
+    /// Success rate and its 95 % Wilson interval, fractions.
+    pub sr: f64,
+    pub sr_lo: f64,
+    pub sr_hi: f64,
+    /// Mean SPL.
+    pub spl: f64,
+    /// Reasoning calls per episode.
+    pub calls_per_episode: f64,
+}
+
+impl HeldoutPoint {
+    /// The point of scored `records`.
+    pub fn of(iteration: usize, lambda: f64, records: &[EpisodeRecord]) -> HeldoutPoint {
+        let n = records.len();
+        let metrics: Vec<_> = records.iter().filter_map(|r| r.metrics).collect();
+        let successes = metrics.iter().filter(|m| m.success > 0.5).count();
+        let ci = adanav_eval::stats::wilson(successes as u64, n as u64, 1.96);
+        let calls: usize = records
+            .iter()
+            .map(|r| r.steps.iter().filter(|s| s.mode.is_some()).count())
+            .sum();
+        let per = |x: f64| if n == 0 { 0.0 } else { x / n as f64 };
+        HeldoutPoint {
+            iteration,
+            lambda,
+            episodes: n,
+            sr: per(successes as f64),
+            sr_lo: ci.lo,
+            sr_hi: ci.hi,
+            spl: per(metrics.iter().map(|m| m.spl).sum()),
+            calls_per_episode: per(calls as f64),
+        }
+    }
+}
+
+/// The points of a held-out curve file (none when it does not exist).
+pub fn read_heldout(path: &Path) -> anyhow::Result<Vec<HeldoutPoint>> {
+    if !path.exists() {
+        return Ok(Vec::new());
+    }
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    text.lines()
+        .filter(|l| !l.trim().is_empty())
+        .enumerate()
+        .map(|(i, l)| {
+            serde_json::from_str(l)
+                .with_context(|| format!("{} line {}: not a held-out point", path.display(), i + 1))
+        })
+        .collect()
+}
+
 /// Settings of a study (`configs/demo.toml`, `configs/study.toml`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -71,6 +139,14 @@ pub struct StudyConfig {
     pub batch: usize,
     /// Heuristic-to-RL settings (the prior's tau0 is replaced by the calibrated value).
     pub train: TrainConfig,
+    /// Every this many training iterations, the block of the main and the w/o HP arm as it
+    /// stands (AdaNav's trigger at the iteration's lambda) is evaluated on the first
+    /// `heldout_episodes` val_seen episodes: the held-out learning curve,
+    /// `train/<arm>/heldout.jsonl` and a plot in the report (default 0: none).
+    pub heldout_every: usize,
+    /// val_seen episodes of each held-out evaluation (default 100; never val_unseen, the
+    /// test split).
+    pub heldout_episodes: usize,
     /// Most GIF frames (default 120).
     pub gif_max_frames: usize,
     /// Env step cap per episode (default 500, VLN-CE's).
@@ -163,6 +239,8 @@ impl Default for StudyConfig {
             eval_episodes: 50,
             interval: 5,
             batch: 16,
+            heldout_every: 0,
+            heldout_episodes: 100,
             train: TrainConfig {
                 iterations: 6,
                 episodes_per_iteration: 2,
@@ -555,6 +633,10 @@ impl Study {
         let b = bar(cfg.iterations as u64, &format!("train {arm}"));
         b.set_position(done as u64);
         let mut resume = done > 0;
+        // A point the last process checkpointed but did not evaluate.
+        if done > 0 {
+            self.heldout_point(arm, &run, done)?;
+        }
         loop {
             let opts = TrainOptions {
                 run_dir: Some(&run),
@@ -571,6 +653,7 @@ impl Study {
                     l.lambda, l.mean_return, l.success_rate
                 ));
             }
+            self.heldout_point(arm, &run, out.iterations_done)?;
             if out.iterations_done >= cfg.iterations {
                 break;
             }
@@ -579,6 +662,44 @@ impl Study {
         self.timings
             .push((format!("train {arm}"), t.elapsed().as_secs_f64()));
         Ok(run)
+    }
+
+    /// The held-out point of arm `arm` after `done` iterations, when `heldout_every`
+    /// divides it and `train/<arm>/heldout.jsonl` lacks it: the checkpoint in `run`
+    /// evaluated as AdaNav (at its lambda) on the first `heldout_episodes` val_seen episodes
+    /// (`eval/heldout_<arm>_<done>`, resumable like every variant).
+    fn heldout_point(&mut self, arm: &str, run: &Path, done: usize) -> anyhow::Result<()> {
+        let every = self.cfg.heldout_every;
+        // The two arms of the main table; the ablations' arms are compared at the end only.
+        if every == 0 || done % every != 0 || !HELDOUT_ARMS.contains(&arm) {
+            return Ok(());
+        }
+        let path = run.join(HELDOUT_FILE);
+        let mut points = read_heldout(&path)?;
+        if points.iter().any(|p| p.iteration == done) {
+            return Ok(());
+        }
+        let policy = self.policy(run, TriggerKind::AdaNav)?;
+        let lambda = policy.lambda;
+        let episodes = split_file(&self.cfg.data, "r2r", "val_seen");
+        let modes = self.cfg.train.modes.clone();
+        let records = self.variant(
+            &format!("heldout {arm} {done}"),
+            &episodes,
+            self.cfg.heldout_episodes,
+            Reasoning::None,
+            Some(policy),
+            modes,
+        )?;
+        points.push(HeldoutPoint::of(done, lambda, &records));
+        points.sort_by_key(|p| p.iteration);
+        let text: String = points
+            .iter()
+            .map(|p| serde_json::to_string(p).map(|l| l + "\n"))
+            .collect::<Result<_, _>>()?;
+        adanav_sim::write_atomic(&path, text.as_bytes())
+            .with_context(|| format!("writing {}", path.display()))?;
+        Ok(())
     }
 
     /// The training run of arm `arm`: the committed one in `cfg.uar` when the config names
