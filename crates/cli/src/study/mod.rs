@@ -671,7 +671,7 @@ impl Study {
     fn heldout_point(&mut self, arm: &str, run: &Path, done: usize) -> anyhow::Result<()> {
         let every = self.cfg.heldout_every;
         // The two arms of the main table; the ablations' arms are compared at the end only.
-        if every == 0 || done % every != 0 || !HELDOUT_ARMS.contains(&arm) {
+        if every == 0 || !done.is_multiple_of(every) || !HELDOUT_ARMS.contains(&arm) {
             return Ok(());
         }
         let path = run.join(HELDOUT_FILE);

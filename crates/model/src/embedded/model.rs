@@ -231,6 +231,9 @@ pub struct EmbeddedModel {
     slots: Vec<Slot>,
 }
 
+/// One call's generated ids (EOS excluded) and the logits of every decoded position.
+type Generated = (Vec<u32>, Vec<Vec<f32>>);
+
 /// The ids [`SpanConstraint`] needs: "now", ":" (the trigger) and "." (the end).
 type SpanIds = ([u32; 2], u32);
 
@@ -607,7 +610,7 @@ impl EmbeddedModel {
         items: &mut [(&mut Slot, Task)],
         reasoner: bool,
         reference: bool,
-    ) -> adanav::Result<Vec<(Vec<u32>, Vec<Vec<f32>>)>> {
+    ) -> adanav::Result<Vec<Generated>> {
         let call = match items.first().map(|i| i.1) {
             Some(Task::Reason(_)) => "reason",
             _ => "act",
@@ -659,7 +662,7 @@ impl EmbeddedModel {
         items: &mut [(&mut Slot, Task)],
         reasoner: bool,
         scratch: &mut Scratch,
-    ) -> std::result::Result<Vec<(Vec<u32>, Vec<Vec<f32>>)>, (Option<String>, ModelError)> {
+    ) -> std::result::Result<Vec<Generated>, (Option<String>, ModelError)> {
         let batch = |e: ModelError| (None, e);
         let t0 = Instant::now();
         let flops0 = Engine::thread_flops();
