@@ -89,6 +89,29 @@ struct Layer {
     proj: Linear,
 }
 
+/// The frame encoder of [`super::vision::FrameEncoder`] on the host.
+#[derive(Debug, Clone)]
+struct Vision {
+    cfg: super::config::VlaConfig,
+    patch1: Linear,
+    patch2: Linear,
+    cur_proj: Linear,
+    hist_proj: Linear,
+    cur_pos: Vec<f32>,
+    hist_pos: Vec<f32>,
+}
+
+/// One frame's visual tokens and the UAR block's observation features.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EncodedFrame {
+    /// Current-frame tokens, `[current_tokens, d]`.
+    pub current: Vec<f32>,
+    /// History-frame tokens, `[history_tokens, d]`.
+    pub history: Vec<f32>,
+    /// The mean of the current-frame tokens, `[d]`.
+    pub features: Vec<f32>,
+}
+
 #[derive(Debug, Clone)]
 struct Copy {
     query: Linear,
@@ -212,6 +235,7 @@ pub struct Engine {
     layers: Vec<Layer>,
     ln_f: Norm,
     copy: Option<Copy>,
+    vision: Vision,
 }
 
 thread_local! {
@@ -293,7 +317,17 @@ impl Engine {
         } else {
             None
         };
+        let vision = Vision {
+            cfg: cfg.clone(),
+            patch1: linear("vision.patch1")?,
+            patch2: linear("vision.patch2")?,
+            cur_proj: linear("vision.cur_proj")?,
+            hist_proj: linear("vision.hist_proj")?,
+            cur_pos: get("vision.cur_pos")?.0,
+            hist_pos: get("vision.hist_pos")?.0,
+        };
         Ok(Engine {
+            vision,
             d,
             heads: cfg.n_heads,
             vocab,
@@ -315,6 +349,96 @@ impl Engine {
             ln_f: norm("decoder.ln_f")?,
             copy,
         })
+    }
+
+    /// Encodes `frames` in one batch: the patch MLP over all their cells, then each frame's
+    /// pooled grids and projections, as [`super::vision::FrameEncoder::forward`] computes
+    /// them (pooling sums each block's columns, then its rows).
+    pub fn encode(&self, frames: &[&crate::sim_env::RgbFrame]) -> Result<Vec<EncodedFrame>> {
+        let v = &self.vision;
+        let x = super::vision::patches(&v.cfg, frames)?;
+        let p = v.cfg.patch;
+        let (gw, gh) = (
+            v.cfg.image_width as usize / p,
+            v.cfg.image_height as usize / p,
+        );
+        let cells = gw * gh;
+        let rows = frames.len() * cells;
+        let (mut h1, mut fmap) = (Vec::new(), Vec::new());
+        v.patch1.forward(&x, rows, &mut h1);
+        for a in h1.iter_mut() {
+            *a = a.max(0.0);
+        }
+        v.patch2.forward(&h1, rows, &mut fmap);
+        for a in fmap.iter_mut() {
+            *a = a.max(0.0);
+        }
+        let c = v.patch2.n;
+        let d = self.d;
+        let tokens = |frame: &[f32], grid: usize, proj: &Linear, pos: &[f32]| -> Vec<f32> {
+            let (ky, kx) = (gh / grid, gw / grid);
+            let scale = (1.0 / (ky * kx) as f64) as f32;
+            let mut pooled = vec![0f32; grid * grid * c];
+            for gy in 0..grid {
+                for gx in 0..grid {
+                    let dst = &mut pooled[(gy * grid + gx) * c..(gy * grid + gx + 1) * c];
+                    for dy in 0..ky {
+                        let mut inner = vec![0f32; c];
+                        for dx in 0..kx {
+                            let cell = (gy * ky + dy) * gw + gx * kx + dx;
+                            for (a, &f) in inner.iter_mut().zip(&frame[cell * c..(cell + 1) * c]) {
+                                *a += f;
+                            }
+                        }
+                        for (a, b) in dst.iter_mut().zip(&inner) {
+                            *a += b;
+                        }
+                    }
+                    for a in dst.iter_mut() {
+                        *a *= scale;
+                    }
+                }
+            }
+            let mut t = Vec::new();
+            proj.forward(&pooled, grid * grid, &mut t);
+            for (a, &q) in t.iter_mut().zip(pos) {
+                *a += q;
+            }
+            t
+        };
+        let (cg, hg) = (v.cfg.current_grid, v.cfg.history_grid);
+        let out: Vec<EncodedFrame> = fmap
+            .chunks_exact(cells * c)
+            .map(|frame| {
+                let current = tokens(frame, cg, &v.cur_proj, &v.cur_pos);
+                let history = tokens(frame, hg, &v.hist_proj, &v.hist_pos);
+                let n = (cg * cg) as f32;
+                let mut features = vec![0f32; d];
+                for row in current.chunks_exact(d) {
+                    for (a, b) in features.iter_mut().zip(row) {
+                        *a += b;
+                    }
+                }
+                for a in features.iter_mut() {
+                    *a /= n;
+                }
+                EncodedFrame {
+                    current,
+                    history,
+                    features,
+                }
+            })
+            .collect();
+        let pooled = (cg * cg + hg * hg) * c;
+        self.count(
+            v.patch1.flops(rows)
+                + v.patch2.flops(rows)
+                + (frames.len() * (2 * cells * c)) as u64
+                + v.cur_proj.flops(cg * cg) * frames.len() as u64
+                + v.hist_proj.flops(hg * hg) * frames.len() as u64
+                + pooled as u64,
+        );
+        Ok(out)
     }
 
     /// Model width.

@@ -492,6 +492,55 @@ impl EmbeddedModel {
         Ok(())
     }
 
+    /// Encodes the new frame of every entry (on the engine in one batch, or with
+    /// `reference` frame by frame on candle) and appends it to its slot as
+    /// [`EmbeddedModel::push_frame`] does.
+    fn push_frames(
+        net: &LoadedVla,
+        engine: &Engine,
+        reasoner: Option<&LoadedVla>,
+        counters: &CallCounters,
+        reference: bool,
+        items: Vec<(&mut Slot, &RgbFrame)>,
+        call: &'static str,
+    ) -> adanav::Result<()> {
+        if reference {
+            for (slot, frame) in items {
+                Self::push_frame(net, reasoner, counters, slot, frame)
+                    .map_err(|e| core_err(call, &slot.episode_id, e))?;
+            }
+            return Ok(());
+        }
+        if items.is_empty() {
+            return Ok(());
+        }
+        let frames: Vec<&RgbFrame> = items.iter().map(|(_, f)| *f).collect();
+        let f0 = Engine::thread_flops();
+        let encoded = engine.encode(&frames).map_err(|e| {
+            let who = if items.len() == 1 { "" } else { "one of " };
+            core_err(call, &format!("{who}{}", items[0].0.episode_id), e)
+        })?;
+        counters.add_flops(Task::Act, Engine::thread_flops() - f0);
+        for ((slot, frame), enc) in items.into_iter().zip(encoded) {
+            // A new frame means the pending action was executed.
+            if let Some(ids) = slot.pending.take() {
+                slot.executed.push(ids);
+            }
+            let step = slot.seen.frames.len();
+            slot.seen.frames.push(CachedFrame {
+                hist: Some(enc.history),
+                step,
+            });
+            slot.seen.current = Some(enc.current);
+            slot.obs_features = enc.features;
+            if reasoner.is_some() {
+                slot.reasoner_frames.raw.push(frame.clone());
+                slot.reasoner_frames.hist.push(None);
+            }
+        }
+        Ok(())
+    }
+
     /// The reasoner's frame cache for a call of `task`: the frames it reads, encoded by the
     /// reasoner's vision encoder in one batch where not yet encoded.
     fn reasoner_view(
@@ -1083,34 +1132,10 @@ pub fn slot_threads() -> usize {
     })
 }
 
-/// Runs `f` for each `(slot, request)` on [`slot_threads`] threads (slots are disjoint, so
-/// each call owns its slot) and returns the outputs in request order. A slot requested twice
-/// or out of range is an error of `call`; a failing slot's error names its episode.
-fn run_slots<T, O, F>(
-    slots: &mut [Slot],
-    requests: Vec<(usize, T)>,
-    call: &'static str,
-    f: F,
-) -> adanav::Result<Vec<O>>
-where
-    T: Send,
-    O: Send,
-    F: Fn(&mut Slot, T) -> Result<O> + Sync,
-{
-    run_slot_batches(slots, requests, call, |batch| {
-        batch
-            .into_iter()
-            .map(|(slot, t)| {
-                let eid = slot.episode_id.clone();
-                f(slot, t).map_err(|e| core_err(call, &eid, e))
-            })
-            .collect()
-    })
-}
-
 /// Splits the requested slots into [`slot_threads`] contiguous batches, runs `f` once per
 /// batch on its own thread (so a batch's slots can share each forward pass) and returns the
-/// outputs in request order; `f` returns one output per batch entry, in batch order.
+/// outputs in request order; `f` returns one output per batch entry, in batch order. A slot
+/// requested twice or out of range is an error of `call`.
 fn run_slot_batches<T, O, F>(
     slots: &mut [Slot],
     requests: Vec<(usize, T)>,
@@ -1266,18 +1291,21 @@ impl NavModel for EmbeddedModel {
         let parser = &self.parser;
         let reference = self.reference;
         let reqs = requests.iter().map(|r| (r.slot, r.obs)).collect();
-        run_slot_batches(&mut self.slots, reqs, "act", |batch| {
+        run_slot_batches(&mut self.slots, reqs, "act", |mut batch| {
             let t0 = Instant::now();
-            let mut items: Vec<(&mut Slot, Task)> = Vec::with_capacity(batch.len());
-            for (slot, obs) in batch {
-                if slot.reasoned {
-                    slot.reasoned = false;
-                } else {
-                    Self::push_frame(net, reasoner, counters, slot, obs)
-                        .map_err(|e| core_err("act", &slot.episode_id, e))?;
-                }
-                items.push((slot, Task::Act));
-            }
+            // A slot that reasoned since its last act re-decides on the frame it has.
+            let fresh: Vec<(&mut Slot, &RgbFrame)> = batch
+                .iter_mut()
+                .filter_map(|(slot, obs)| {
+                    let again = std::mem::replace(&mut slot.reasoned, false);
+                    (!again).then_some((&mut **slot, *obs))
+                })
+                .collect();
+            Self::push_frames(net, engine, reasoner, counters, reference, fresh, "act")?;
+            let mut items: Vec<(&mut Slot, Task)> = batch
+                .into_iter()
+                .map(|(slot, _)| (slot, Task::Act))
+                .collect();
             let outs = Self::run_calls(
                 net, engine, counters, gen, None, &mut items, false, reference,
             )?;
@@ -1373,12 +1401,22 @@ impl NavModel for EmbeddedModel {
 
     fn observe_all(&mut self, requests: &[ActRequest<'_, RgbFrame>]) -> adanav::Result<()> {
         let net = &self.net;
+        let engine = &self.engine;
         let reasoner = self.reasoner.as_ref();
         let counters = &self.counters;
+        let reference = self.reference;
         let reqs = requests.iter().map(|r| (r.slot, r.obs)).collect();
-        run_slots(&mut self.slots, reqs, "observe", |s, obs| {
-            s.reasoned = false;
-            Self::push_frame(net, reasoner, counters, s, obs)
+        run_slot_batches(&mut self.slots, reqs, "observe", |mut batch| {
+            let n = batch.len();
+            let items = batch
+                .iter_mut()
+                .map(|(s, obs)| {
+                    s.reasoned = false;
+                    (&mut **s, *obs)
+                })
+                .collect();
+            Self::push_frames(net, engine, reasoner, counters, reference, items, "observe")?;
+            Ok(vec![(); n])
         })
         .map(|_| ())
     }

@@ -93,40 +93,12 @@ impl FrameEncoder {
     /// row-major order. Every frame must have the configured size (the error says which
     /// one does not).
     pub fn pixels(&self, frames: &[&RgbFrame], device: &Device) -> Result<Tensor> {
-        let (w, h) = (
-            self.cfg.image_width as usize,
-            self.cfg.image_height as usize,
-        );
+        let data = patches(&self.cfg, frames)?;
         let p = self.cfg.patch;
-        let (gw, gh) = (w / p, h / p);
-        let dim = 3 * p * p;
-        let mut data = vec![0f32; frames.len() * gh * gw * dim];
-        for (i, f) in frames.iter().enumerate() {
-            if f.width as usize != w || f.height as usize != h || f.rgb.len() != w * h * 3 {
-                return Err(ModelError::Config {
-                    field: "camera",
-                    problem: format!(
-                        "frame {i} is {}x{} but the embedded model reads {w}x{h} frames: render at the checkpoint's image size",
-                        f.width, f.height
-                    ),
-                });
-            }
-            let base = i * gh * gw * dim;
-            for y in 0..h {
-                for x in 0..w {
-                    let cell = (y / p) * gw + x / p;
-                    let within = (y % p) * p + x % p;
-                    let src = (y * w + x) * 3;
-                    let dst = base + cell * dim + within * 3;
-                    for c in 0..3 {
-                        data[dst + c] = f.rgb[src + c] as f32 / 255.0 - 0.5;
-                    }
-                }
-            }
-        }
+        let cells = (self.cfg.image_width as usize / p) * (self.cfg.image_height as usize / p);
         Ok(Tensor::from_vec(
             data,
-            (frames.len() * gh * gw, dim),
+            (frames.len() * cells, 3 * p * p),
             device,
         )?)
     }
@@ -204,6 +176,40 @@ impl FrameEncoder {
             history: tokens(self.cfg.history_grid, &self.hist_proj, &self.hist_pos)?,
         })
     }
+}
+
+/// [`FrameEncoder::pixels`] on the host: the patches of `frames` for an encoder of `cfg`,
+/// `[N * cells, 3 * patch * patch]` row-major.
+pub fn patches(cfg: &VlaConfig, frames: &[&RgbFrame]) -> Result<Vec<f32>> {
+    let (w, h) = (cfg.image_width as usize, cfg.image_height as usize);
+    let p = cfg.patch;
+    let (gw, gh) = (w / p, h / p);
+    let dim = 3 * p * p;
+    let mut data = vec![0f32; frames.len() * gh * gw * dim];
+    for (i, f) in frames.iter().enumerate() {
+        if f.width as usize != w || f.height as usize != h || f.rgb.len() != w * h * 3 {
+            return Err(ModelError::Config {
+                field: "camera",
+                problem: format!(
+                    "frame {i} is {}x{} but the embedded model reads {w}x{h} frames: render at the checkpoint's image size",
+                    f.width, f.height
+                ),
+            });
+        }
+        let base = i * gh * gw * dim;
+        for y in 0..h {
+            for x in 0..w {
+                let cell = (y / p) * gw + x / p;
+                let within = (y % p) * p + x % p;
+                let src = (y * w + x) * 3;
+                let dst = base + cell * dim + within * 3;
+                for c in 0..3 {
+                    data[dst + c] = f.rgb[src + c] as f32 / 255.0 - 0.5;
+                }
+            }
+        }
+    }
+    Ok(data)
 }
 
 /// A deterministic test frame of the given size.
