@@ -407,7 +407,7 @@ pub fn write_main_report(study: &mut Study, main: &MainRun) -> anyhow::Result<()
             file: f,
             title: format!("Held-out learning curve of the `{arm}` arm"),
             caption: format!(
-                "The block after each iteration shown, evaluated as AdaNav (at that iteration's lambda) on the first {n} val_seen episodes (never val_unseen). Iteration: SR [Wilson 95 %], reasoning calls per episode, lambda — {listing}."
+                "The block after each iteration shown, evaluated with the trigger the arm trains with (AdaNav at that iteration's lambda for `main`, the learned policy alone for `rl_only`) on the first {n} val_seen episodes (never val_unseen). Iteration: SR [Wilson 95 %], reasoning calls per episode, lambda — {listing}."
             ),
         });
     }

@@ -48,7 +48,8 @@ pub const HELDOUT_ARMS: [&str; 2] = ["main", "rl_only"];
 pub struct HeldoutPoint {
     /// Iterations trained.
     pub iteration: usize,
-    /// lambda of the evaluation (the schedule's after `iteration`).
+    /// lambda of the evaluation (the schedule's after `iteration`; 0 for the learned
+    /// policy alone).
     pub lambda: f64,
     /// Episodes evaluated.
     pub episodes: usize,
@@ -635,7 +636,7 @@ impl Study {
         let mut resume = done > 0;
         // A point the last process checkpointed but did not evaluate.
         if done > 0 {
-            self.heldout_point(arm, &run, done)?;
+            self.heldout_point(arm, &run, done, cfg.trigger)?;
         }
         loop {
             let opts = TrainOptions {
@@ -653,7 +654,7 @@ impl Study {
                     l.lambda, l.mean_return, l.success_rate
                 ));
             }
-            self.heldout_point(arm, &run, out.iterations_done)?;
+            self.heldout_point(arm, &run, out.iterations_done, cfg.trigger)?;
             if out.iterations_done >= cfg.iterations {
                 break;
             }
@@ -666,9 +667,17 @@ impl Study {
 
     /// The held-out point of arm `arm` after `done` iterations, when `heldout_every`
     /// divides it and `train/<arm>/heldout.jsonl` lacks it: the checkpoint in `run`
-    /// evaluated as AdaNav (at its lambda) on the first `heldout_episodes` val_seen episodes
-    /// (`eval/heldout_<arm>_<done>`, resumable like every variant).
-    fn heldout_point(&mut self, arm: &str, run: &Path, done: usize) -> anyhow::Result<()> {
+    /// evaluated with the trigger the arm trains with (`kind`: AdaNav at the iteration's
+    /// lambda for the main arm, the learned policy alone for w/o HP) on the first
+    /// `heldout_episodes` val_seen episodes (`eval/heldout_<arm>_<done>`, resumable like
+    /// every variant).
+    fn heldout_point(
+        &mut self,
+        arm: &str,
+        run: &Path,
+        done: usize,
+        kind: TriggerKind,
+    ) -> anyhow::Result<()> {
         let every = self.cfg.heldout_every;
         // The two arms of the main table; the ablations' arms are compared at the end only.
         if every == 0 || !done.is_multiple_of(every) || !HELDOUT_ARMS.contains(&arm) {
@@ -679,8 +688,13 @@ impl Study {
         if points.iter().any(|p| p.iteration == done) {
             return Ok(());
         }
-        let policy = self.policy(run, TriggerKind::AdaNav)?;
-        let lambda = policy.lambda;
+        let policy = self.policy(run, kind)?;
+        // The learned policy alone fuses nothing: its lambda is 0.
+        let lambda = if kind == TriggerKind::AdaNav {
+            policy.lambda
+        } else {
+            0.0
+        };
         let episodes = split_file(&self.cfg.data, "r2r", "val_seen");
         let modes = self.cfg.train.modes.clone();
         let records = self.variant(
