@@ -624,6 +624,8 @@ impl Study {
             .map(|m| m.iterations_done)
             .unwrap_or(0);
         if done >= cfg.iterations {
+            // The last point, where a process died between the checkpoint and its evaluation.
+            self.heldout_point(arm, &run, done, cfg.trigger)?;
             return Ok(run);
         }
         std::fs::create_dir_all(&run)?;
