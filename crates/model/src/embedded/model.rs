@@ -22,7 +22,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::checkpoint::LoadedVla;
-use super::engine::{Engine, HostFrames, Scratch, Segment, SeqCache};
+use super::engine::{EncodedFrame, Engine, HostFrames, Scratch, Segment, SeqCache};
 use super::prompt::{
     action_history_ids, action_window, build_prompt, history_indices, prompt_len, FrameRef, Memory,
     Task, INSTRUCTION_START,
@@ -107,6 +107,28 @@ struct Slot {
     reasoned: bool,
     rng: ChaCha8Rng,
     active: bool,
+}
+
+impl Slot {
+    /// Appends an encoded frame as the newest one (and, with a separate reasoner, the raw
+    /// frame for it to encode when it reads it); a new frame means the pending action was
+    /// executed.
+    fn append_frame(&mut self, enc: EncodedFrame, frame: &RgbFrame, keep_raw: bool) {
+        if let Some(ids) = self.pending.take() {
+            self.executed.push(ids);
+        }
+        let step = self.seen.frames.len();
+        self.seen.frames.push(CachedFrame {
+            hist: Some(enc.history),
+            step,
+        });
+        self.seen.current = Some(enc.current);
+        self.obs_features = enc.features;
+        if keep_raw {
+            self.reasoner_frames.raw.push(frame.clone());
+            self.reasoner_frames.hist.push(None);
+        }
+    }
 }
 
 /// Totals over one kind of call (see [`EmbeddedModel::call_stats`]).
@@ -478,17 +500,9 @@ impl EmbeddedModel {
         slot: &mut Slot,
         frame: &RgbFrame,
     ) -> Result<()> {
-        // A new frame means the pending action was executed.
-        if let Some(ids) = slot.pending.take() {
-            slot.executed.push(ids);
-        }
-        let current = encode_frame(net, &mut slot.seen, frame)?;
+        let enc = encode_frame(net, frame)?;
         counters.add_flops(Task::Act, vision_flops(net.vla.config(), 1));
-        slot.obs_features = current;
-        if reasoner.is_some() {
-            slot.reasoner_frames.raw.push(frame.clone());
-            slot.reasoner_frames.hist.push(None);
-        }
+        slot.append_frame(enc, frame, reasoner.is_some());
         Ok(())
     }
 
@@ -522,21 +536,7 @@ impl EmbeddedModel {
         })?;
         counters.add_flops(Task::Act, Engine::thread_flops() - f0);
         for ((slot, frame), enc) in items.into_iter().zip(encoded) {
-            // A new frame means the pending action was executed.
-            if let Some(ids) = slot.pending.take() {
-                slot.executed.push(ids);
-            }
-            let step = slot.seen.frames.len();
-            slot.seen.frames.push(CachedFrame {
-                hist: Some(enc.history),
-                step,
-            });
-            slot.seen.current = Some(enc.current);
-            slot.obs_features = enc.features;
-            if reasoner.is_some() {
-                slot.reasoner_frames.raw.push(frame.clone());
-                slot.reasoner_frames.hist.push(None);
-            }
+            slot.append_frame(enc, frame, reasoner.is_some());
         }
         Ok(())
     }
@@ -1061,22 +1061,18 @@ fn net_identity(net: &LoadedVla) -> Result<(String, String)> {
     Ok((weights, d.hex()))
 }
 
-/// Encodes `frame` with `net`'s vision encoder and appends it to `cache` as the newest
-/// frame; returns the mean of its current-frame tokens (the UAR block's observation
-/// features).
-fn encode_frame(net: &LoadedVla, cache: &mut FrameCache, frame: &RgbFrame) -> Result<Vec<f32>> {
+/// Encodes `frame` with `net`'s candle vision encoder (the reference path): its tokens and
+/// the mean of its current-frame tokens (the UAR block's observation features).
+fn encode_frame(net: &LoadedVla, frame: &RgbFrame) -> Result<EncodedFrame> {
     let vla = &net.vla;
     let px = vla.vision().pixels(&[frame], vla.device())?;
     let tok = vla.vision().forward(&px)?;
-    let step = cache.frames.len();
-    cache.frames.push(CachedFrame {
-        hist: Some(host_vec(&tok.history.i(0)?)?),
-        step,
-    });
     let current = tok.current.i(0)?;
-    let features = current.mean(0)?.to_vec1::<f32>()?;
-    cache.current = Some(host_vec(&current)?);
-    Ok(features)
+    Ok(EncodedFrame {
+        history: host_vec(&tok.history.i(0)?)?,
+        features: current.mean(0)?.to_vec1::<f32>()?,
+        current: host_vec(&current)?,
+    })
 }
 
 /// The ids of "now", ":" and "." that [`SpanConstraint`] needs, `None` where the vocabulary
