@@ -37,6 +37,8 @@ enum Command {
     BenchModel(cmd::bench_model::Args),
     /// Benchmark f32 matrix products at the embedded model's shapes (GFLOP/s, the peak).
     BenchGemm(cmd::bench_gemm::Args),
+    /// Benchmark pretraining on a phase config (examples/s, time per stage of a batch).
+    BenchPretrain(cmd::bench_pretrain::Args),
     /// Score trajectories (VLN-CE r2r inference format) with the VLN-CE metrics.
     Score(cmd::score::Args),
     /// Evaluate the agent loop with a base model (OpenAI-compatible server) on an episodes file.
@@ -85,6 +87,7 @@ fn main() -> ExitCode {
         Command::BenchSim(a) => cmd::bench_sim::run(a),
         Command::BenchModel(a) => cmd::bench_model::run(a),
         Command::BenchGemm(a) => cmd::bench_gemm::run(a),
+        Command::BenchPretrain(a) => cmd::bench_pretrain::run(a),
         Command::Score(a) => cmd::score::run(a),
         Command::Eval(a) => cmd::eval::run(a),
         Command::Calibrate(a) => cmd::calibrate::run(a),

@@ -3,6 +3,7 @@
 pub mod ablate;
 pub mod bench_gemm;
 pub mod bench_model;
+pub mod bench_pretrain;
 pub mod bench_serve;
 pub mod bench_sim;
 pub mod calibrate;

@@ -8,6 +8,7 @@
 //! decoder [`transformer`], words from [`tokenizer`]) to write them; at inference the
 //! model sees only its RGB frames and its own generated texts.
 
+pub mod attention;
 pub mod checkpoint;
 pub mod config;
 pub mod engine;
@@ -18,6 +19,7 @@ pub mod pretrain;
 pub mod prompt;
 pub mod span;
 pub mod tokenizer;
+pub mod train_decoder;
 pub mod trajectory;
 pub mod transformer;
 pub mod vision;

@@ -45,6 +45,7 @@ use super::prompt::{
     Task, INSTRUCTION_START,
 };
 use super::tokenizer::VlaTokenizer;
+use super::train_decoder::HostDecoder;
 use super::trajectory::{rollouts, RolloutPolicy, RolloutSource, Trajectory, TrajectoryConfig};
 use super::vision::{AuxTargets, AUX_CLASSES};
 use super::vla::{CopySpan, Piece, Sequence};
@@ -274,6 +275,36 @@ pub struct PretrainOutcome {
     pub finished: bool,
     /// Wall time over all calls, seconds.
     pub wall_s: f64,
+    /// Where this call's time went (the batches it trained).
+    pub stages: PretrainStages,
+}
+
+/// Seconds of one call's training batches by stage, and the work they did: what
+/// `adanav bench-pretrain` reports.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct PretrainStages {
+    /// Batches trained in this call.
+    pub batches: usize,
+    /// Examples (action and reasoning sequences) trained on.
+    pub examples: usize,
+    /// Sequence positions the decoder ran over, padding included.
+    pub positions: usize,
+    /// Positions that hold a token or a visual token (the rest is right padding).
+    pub real_positions: usize,
+    /// Frames rendered and encoded.
+    pub frames: usize,
+    /// Drawing the examples and rendering their frames.
+    pub build_s: f64,
+    /// The frame encoder and its auxiliary loss, forward.
+    pub vision_s: f64,
+    /// Embedding, decoder and losses, forward.
+    pub forward_s: f64,
+    /// The backward pass through everything.
+    pub backward_s: f64,
+    /// Gradient clipping and the AdamW step.
+    pub step_s: f64,
+    /// Checkpoints and log lines.
+    pub save_s: f64,
 }
 
 fn file_err(path: &Path, problem: impl std::fmt::Display) -> ModelError {
@@ -871,6 +902,7 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
     }
 
     let mut calls_batches = 0usize;
+    let mut stages = PretrainStages::default();
     let (mut acc_a, mut acc_r, mut acc_n, mut acc_ex) = (0f64, 0f64, 0usize, 0usize);
     let (mut acc_aux, mut acc_aux_act) = (0f64, 0f64);
     let mut t_log = Instant::now();
@@ -897,13 +929,22 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
         let lo = within * cfg.trajectories_per_batch;
         let members = &order[lo..(lo + cfg.trajectories_per_batch).min(order.len())];
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(1_000_003 * (b as u64 + 1)));
+        let t_stage = Instant::now();
         let batch = build_batch(
             &net, cfg, &source, &trajs, &toks, members, &camera, &mut rng,
         )?;
+        stages.build_s += t_stage.elapsed().as_secs_f64();
         if batch.act.0.is_empty() && batch.reason.0.is_empty() {
             state.batches_done += 1;
             continue;
         }
+        let t_stage = Instant::now();
+        for ex in [&batch.act, &batch.reason] {
+            let lens: Vec<usize> = ex.0.iter().map(|s| net.vla.seq_len(s)).collect();
+            stages.positions += lens.len() * lens.iter().copied().max().unwrap_or(0);
+            stages.real_positions += lens.iter().sum::<usize>();
+        }
+        stages.frames += batch.frames.len();
         let refs: Vec<&RgbFrame> = batch.frames.iter().collect();
         let px = net.vla.vision().pixels(&refs, net.vla.device())?;
         let fmap = net.vla.vision().feature_map(&px)?;
@@ -913,24 +954,32 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
         } else {
             None
         };
+        stages.vision_s += t_stage.elapsed().as_secs_f64();
+        let t_stage = Instant::now();
         let pad = net.tokenizer.special().pad;
         let fa_on = cfg.aux_action_weight > 0.0;
         let (mut la_v, mut lr_v, mut aux_act_v, mut aux_v) = (0f64, 0f64, 0f64, 0f64);
         let mut terms = Vec::new();
         let mut frame_terms: Vec<Tensor> = Vec::new();
+        // The decoder runs on the host (this step's weights); the rest in candle.
+        let host = HostDecoder::from_decoder(net.vla.decoder())?;
+        let mut passes = Vec::with_capacity(2);
         // A reasoner's phase (`action_samples = 0`) has no action examples.
         if !batch.act.0.is_empty() {
-            let (la, aux_a) = net.vla.loss_with_frame_actions(
+            let p = net.vla.loss_copy_host(
+                &host,
                 &batch.act.0,
                 &batch.act.1,
                 &batch.act.2,
                 Some(&ft),
                 pad,
                 fa_on.then_some(batch.act.3.as_slice()),
+                None,
             )?;
-            la_v = la.to_scalar::<f32>()? as f64;
-            terms.push(la);
-            frame_terms.extend(aux_a);
+            la_v = p.loss.to_scalar::<f32>()? as f64;
+            terms.push(p.loss.clone());
+            frame_terms.extend(p.aux.clone());
+            passes.push(p);
         }
         if !batch.reason.0.is_empty() {
             // Reasoning texts may copy from their instruction (with a copy head).
@@ -942,7 +991,8 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
                     ids: &toks[ti].instruction,
                 })
                 .collect();
-            let (lr_, aux_r) = net.vla.loss_copy(
+            let p = net.vla.loss_copy_host(
+                &host,
                 &batch.reason.0,
                 &batch.reason.1,
                 &batch.reason.2,
@@ -951,9 +1001,10 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
                 fa_on.then_some(batch.reason.3.as_slice()),
                 Some(&spans),
             )?;
-            lr_v = lr_.to_scalar::<f32>()? as f64;
-            terms.push((lr_ * cfg.reason_loss_weight)?);
-            frame_terms.extend(aux_r);
+            lr_v = p.loss.to_scalar::<f32>()? as f64;
+            terms.push((&p.loss * cfg.reason_loss_weight)?);
+            frame_terms.extend(p.aux.clone());
+            passes.push(p);
         }
         if !frame_terms.is_empty() {
             let mean = Tensor::stack(&frame_terms, 0)?.mean_all()?;
@@ -965,14 +1016,23 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
             terms.push((a * cfg.aux_vision_weight)?);
         }
         let total_loss = Tensor::stack(&terms, 0)?.sum_all()?;
+        stages.forward_s += t_stage.elapsed().as_secs_f64();
+        let t_stage = Instant::now();
         let mut grads = total_loss.backward()?;
+        net.vla.host_backward(&host, passes, &mut grads)?;
+        stages.backward_s += t_stage.elapsed().as_secs_f64();
+        let t_stage = Instant::now();
         clip_grads(&mut grads, &vars, cfg.grad_clip)?;
         let lr_val = lr_at(cfg, b, total);
         opt.set_lr(lr_val);
         opt.step(Some(&grads))
             .map_err(|e| ModelError::Tensor(e.to_string()))?;
+        stages.step_s += t_stage.elapsed().as_secs_f64();
+        let t_stage = Instant::now();
         state.batches_done += 1;
         calls_batches += 1;
+        stages.batches += 1;
+        stages.examples += batch.act.0.len() + batch.reason.0.len();
         acc_a += la_v;
         acc_r += lr_v;
         acc_aux += aux_v;
@@ -1006,6 +1066,7 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
         if state.batches_done % cfg.checkpoint_every.max(1) == 0 || state.batches_done == total {
             save(&mut net, &opt, &state)?;
         }
+        stages.save_s += t_stage.elapsed().as_secs_f64();
     }
     state.wall_s = wall_before + t_call.elapsed().as_secs_f64();
     save(&mut net, &opt, &state)?;
@@ -1016,6 +1077,7 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
         trajectories: trajs.len(),
         finished: state.batches_done >= total,
         wall_s: state.wall_s,
+        stages,
     })
 }
 

@@ -253,6 +253,38 @@ impl Decoder {
         self.n_layers
     }
 
+    /// Attention heads per block.
+    pub fn n_heads(&self) -> usize {
+        self.blocks.first().map(|b| b.attn.n_heads).unwrap_or(1)
+    }
+
+    /// Every parameter tensor, block by block in the order ln1 weight and bias, qkv weight
+    /// and bias, attention output weight and bias, ln2, MLP fc, MLP proj, then the final
+    /// norm's weight and bias (dense weights `[out, in]`, as candle stores them). The
+    /// host training pass ([`super::train_decoder`]) reads and returns gradients in this
+    /// order.
+    pub fn params(&self) -> Vec<&Tensor> {
+        let mut out = Vec::with_capacity(12 * self.blocks.len() + 2);
+        for b in &self.blocks {
+            out.extend([
+                &b.ln1.weight,
+                &b.ln1.bias,
+                &b.attn.qkv.weight,
+                &b.attn.qkv.bias,
+                &b.attn.out.weight,
+                &b.attn.out.bias,
+                &b.ln2.weight,
+                &b.ln2.bias,
+                &b.fc.weight,
+                &b.fc.bias,
+                &b.proj.weight,
+                &b.proj.bias,
+            ]);
+        }
+        out.extend([&self.ln_f.weight, &self.ln_f.bias]);
+        out
+    }
+
     /// Runs `x: [B, T, d]` (embeddings, positions already added) causally. With a cache,
     /// the new positions attend to the cached ones and are appended to the cache.
     pub fn forward(&self, x: &Tensor, cache: Option<&mut KvCache>, train: bool) -> Result<Tensor> {

@@ -18,10 +18,13 @@
 //! instruction's tokens `x_i` and `g = sigmoid(w_g . h)`. Training ([`CopySpan`] in the
 //! loss) and decoding ([`Vla::generate_copy`]) compute the same mixture.
 
-use candle_core::{DType, Device, IndexOp, Tensor, D};
+use candle_core::backprop::GradStore;
+use candle_core::{DType, Device, IndexOp, Tensor, Var, D};
 use candle_nn::{VarBuilder, VarMap};
 
+use super::attention::SeqRows;
 use super::config::VlaConfig;
+use super::train_decoder::{HostDecoder, Tape};
 use super::transformer::{Decoder, Dense, KvCache};
 use super::vision::{FrameEncoder, FrameTokens};
 use crate::error::{ModelError, Result};
@@ -81,6 +84,22 @@ struct CopyHead {
 
 /// Variable-name prefix of the copy head.
 pub const COPY_HEAD_PREFIX: &str = "copy.";
+
+/// A training forward pass whose decoder ran on the host ([`Vla::loss_copy_host`]): its
+/// losses, and what [`Vla::host_backward`] needs.
+pub struct HostPass {
+    /// The target loss (as [`Vla::loss_copy`]'s).
+    pub loss: Tensor,
+    /// The auxiliary frame-action loss, when asked for.
+    pub aux: Option<Tensor>,
+    /// The embeddings `[B, t, d]` (candle graph up to the frame encoder).
+    x: Tensor,
+    /// The hidden states `[B * t, d]`, a leaf whose gradient the losses' backward gives.
+    h: Var,
+    tape: Tape,
+    rows: Vec<SeqRows>,
+    t: usize,
+}
 
 /// The network.
 #[derive(Debug)]
@@ -481,6 +500,138 @@ impl Vla {
         let x = self.embed(seqs, frames, pad, 0)?;
         let (b, t, d) = x.dims3()?;
         let h = self.hidden(&x, None, true)?.reshape((b * t, d))?;
+        self.head_losses(&h, t, targets, weights, frame_actions, copy)
+    }
+
+    /// [`Vla::loss_copy`] with the decoder run on the host ([`super::train_decoder`]) over
+    /// each sequence's real positions: the same losses (within float rounding), several
+    /// times faster to train. The embeddings and the losses stay in candle; after the
+    /// losses' `backward`, [`Vla::host_backward`] adds the decoder's and the embeddings'
+    /// gradients.
+    #[allow(clippy::too_many_arguments)]
+    pub fn loss_copy_host(
+        &self,
+        host: &HostDecoder,
+        seqs: &[Sequence],
+        targets: &[Vec<(usize, u32)>],
+        weights: &[f32],
+        frames: Option<&FrameTokens>,
+        pad: u32,
+        frame_actions: Option<&[Vec<(usize, u32)>]>,
+        copy: Option<&[CopySpan<'_>]>,
+    ) -> Result<HostPass> {
+        let x = self.embed(seqs, frames, pad, 0)?;
+        let (b, t, d) = x.dims3()?;
+        let lens: Vec<usize> = seqs.iter().map(|s| self.seq_len(s)).collect();
+        let mut rows = Vec::with_capacity(b);
+        let mut at = 0;
+        for &len in &lens {
+            rows.push(SeqRows { start: at, len });
+            at += len;
+        }
+        let xv = x.flatten_all()?.to_vec1::<f32>()?;
+        let mut packed = Vec::with_capacity(at * d);
+        for (bi, &len) in lens.iter().enumerate() {
+            packed.extend_from_slice(&xv[bi * t * d..(bi * t + len) * d]);
+        }
+        let (hp, tape) = host.forward(&packed, &rows)?;
+        // Back to the padded layout the losses index (`b * t + position`); padding rows,
+        // which no loss reads, are zero.
+        let mut hv = vec![0f32; b * t * d];
+        for (bi, r) in rows.iter().enumerate() {
+            hv[bi * t * d..(bi * t + r.len) * d]
+                .copy_from_slice(&hp[r.start * d..(r.start + r.len) * d]);
+        }
+        let h = Var::from_vec(hv, (b * t, d), &self.device)?;
+        let (loss, aux) =
+            self.head_losses(h.as_tensor(), t, targets, weights, frame_actions, copy)?;
+        Ok(HostPass {
+            loss,
+            aux,
+            x,
+            h,
+            tape,
+            rows,
+            t,
+        })
+    }
+
+    /// Completes the gradients of the host passes after `grads = loss.backward()`: each
+    /// pass's hidden-state gradient runs back through the host decoder, whose parameter
+    /// gradients are added to `grads` (summed over the passes), and its input gradient
+    /// back through the embeddings and the frame encoder in candle.
+    pub fn host_backward(
+        &self,
+        host: &HostDecoder,
+        passes: Vec<HostPass>,
+        grads: &mut GradStore,
+    ) -> Result<()> {
+        let params = self.decoder.params();
+        let mut dec: Option<Vec<Vec<f32>>> = None;
+        let mut emb = Vec::with_capacity(passes.len());
+        let d = host.width();
+        for p in passes {
+            let n = p.rows.iter().map(|r| r.len).sum::<usize>();
+            let mut gh = vec![0f32; n * d];
+            if let Some(g) = grads.remove(p.h.as_tensor()) {
+                let gv = g.flatten_all()?.to_vec1::<f32>()?;
+                for (bi, r) in p.rows.iter().enumerate() {
+                    gh[r.start * d..(r.start + r.len) * d]
+                        .copy_from_slice(&gv[bi * p.t * d..(bi * p.t + r.len) * d]);
+                }
+            }
+            let (gx, g) = host.backward(&p.tape, &gh)?;
+            match &mut dec {
+                Some(acc) => {
+                    for (a, v) in acc.iter_mut().zip(g) {
+                        for (x, y) in a.iter_mut().zip(v) {
+                            *x += y;
+                        }
+                    }
+                }
+                None => dec = Some(g),
+            }
+            let mut gxv = vec![0f32; p.rows.len() * p.t * d];
+            for (bi, r) in p.rows.iter().enumerate() {
+                gxv[bi * p.t * d..(bi * p.t + r.len) * d]
+                    .copy_from_slice(&gx[r.start * d..(r.start + r.len) * d]);
+            }
+            let gxt = Tensor::from_vec(gxv, p.x.shape(), &self.device)?;
+            emb.push((p.x * gxt)?.sum_all()?);
+        }
+        if !emb.is_empty() {
+            let upstream = Tensor::stack(&emb, 0)?.sum_all()?.backward()?;
+            grads.extend(upstream)?;
+        }
+        if let Some(dec) = dec {
+            for (param, g) in params.into_iter().zip(dec) {
+                let g = Tensor::from_vec(g, param.shape(), &self.device)?;
+                let g = match grads.remove(param) {
+                    Some(prev) => (prev + g)?,
+                    None => g,
+                };
+                grads.insert(param, g);
+            }
+        }
+        Ok(())
+    }
+
+    /// The decoder (for its host training pass).
+    pub fn decoder(&self) -> &Decoder {
+        &self.decoder
+    }
+
+    /// The losses of [`Vla::loss_copy`] from the hidden states `h` `[B * t, d]`.
+    fn head_losses(
+        &self,
+        h: &Tensor,
+        t: usize,
+        targets: &[Vec<(usize, u32)>],
+        weights: &[f32],
+        frame_actions: Option<&[Vec<(usize, u32)>]>,
+        copy: Option<&[CopySpan<'_>]>,
+    ) -> Result<(Tensor, Option<Tensor>)> {
+        let b = h.dim(0)? / t.max(1);
         let aux = match frame_actions {
             Some(fa) => {
                 let mut rows = Vec::new();
@@ -528,7 +679,7 @@ impl Vla {
         let tgt = Tensor::new(ids.as_slice(), &self.device)?.unsqueeze(1)?;
         let mut picked = logp.gather(&tgt, 1)?.squeeze(1)?;
         if let (Some(head), Some(spans)) = (&self.copy, copy) {
-            picked = self.copy_log_probs(head, &h, t, &hr, &picked, targets, spans)?;
+            picked = self.copy_log_probs(head, h, t, &hr, &picked, targets, spans)?;
         }
         let wt = Tensor::new(w.as_slice(), &self.device)?;
         Ok((
