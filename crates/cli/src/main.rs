@@ -235,6 +235,34 @@ mod committed_configs {
     }
 
     #[test]
+    fn a_train_table_overlays_the_study_defaults() {
+        // The committed study configs spell their training settings out, so reading them
+        // over the study defaults or over TrainConfig's gives the same config.
+        for name in ["demo.toml", "study.toml", "study-paper.toml"] {
+            let text = std::fs::read_to_string(config(name)).unwrap();
+            let plain: crate::study::StudyConfig = toml::from_str(&text).unwrap();
+            assert_eq!(crate::study::parse_config(&text).unwrap(), plain, "{name}");
+        }
+        // One training key keeps the study's modes and prior units (plain serde defaults
+        // gave the paper's nats and all three modes).
+        let defaults = crate::study::StudyConfig::default();
+        let one = crate::study::parse_config("[train]\niterations = 3\n").unwrap();
+        assert_eq!(one.train.iterations, 3);
+        assert_eq!(one.train.modes, defaults.train.modes);
+        assert_eq!(one.train.prior, defaults.train.prior);
+        let sub = crate::study::parse_config("[train.prior]\ndelta = 2.0\n").unwrap();
+        assert_eq!(sub.train.prior.delta, 2.0);
+        assert_eq!(sub.train.prior.units, defaults.train.prior.units);
+        assert_eq!(sub.train.prior.sigma, defaults.train.prior.sigma);
+        // Misspelt keys are still refused by name.
+        let e = crate::study::parse_config("[train]\nitertions = 3\n").unwrap_err();
+        assert!(format!("{e:#}").contains("itertions"), "{e:#}");
+        let e = crate::study::parse_config("[train.prior]\nsigm = 3\n").unwrap_err();
+        assert!(format!("{e:#}").contains("sigm"), "{e:#}");
+        assert!(crate::study::parse_config("train = 3\n").is_err());
+    }
+
+    #[test]
     fn configs_say_what_their_runs_did() {
         let study = crate::study::read_config(Some(&config("study.toml"))).unwrap();
         assert_eq!(study.train.reward.reference, adanav::CostReference::Zero);

@@ -480,6 +480,15 @@ impl TrainConfig {
         if self.group_size < 1 {
             return Err(CoreError::config("train.group_size", "must be at least 1"));
         }
+        if self.group_size == 1 && self.entropy_coef == 0.0 {
+            // Advantages are normalised within each episode's group, so a group of one has
+            // advantage 0 and only the entropy bonus moves pi_sel.
+            return Err(CoreError::config(
+                "train.group_size",
+                "1 with entropy_coef = 0 trains nothing (a group of one rollout has advantage 0): \
+                 use group_size >= 2 (the paper's G = 5)",
+            ));
+        }
         if self.episodes_per_iteration < 1 {
             return Err(CoreError::config(
                 "train.episodes_per_iteration",
@@ -551,5 +560,23 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("train.trigger"));
+    }
+
+    #[test]
+    fn a_group_of_one_needs_the_entropy_bonus() {
+        let one = TrainConfig {
+            group_size: 1,
+            ..TrainConfig::default()
+        };
+        let e = one.validate().unwrap_err().to_string();
+        assert!(
+            e.contains("train.group_size") && e.contains("trains nothing"),
+            "{e}"
+        );
+        let with_bonus = TrainConfig {
+            entropy_coef: 0.05,
+            ..one
+        };
+        assert!(with_bonus.validate().is_ok());
     }
 }

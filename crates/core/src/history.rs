@@ -24,7 +24,7 @@ pub const BASE_FEATURES: usize = 6;
 
 /// Settings of the history features.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct HistoryConfig {
     /// EMA factor a in (0, 1] (default: 0.3).
     pub ema_alpha: f64,

@@ -169,7 +169,7 @@ fn training_learns_to_reason_at_high_entropy_steps() {
 
 /// The entropy bonus (`entropy_coef`) alone, with G = 1 so every advantage is zero: it must
 /// spread a randomly initialised pi_sel (raising its entropy at lambda = 0), and without it
-/// nothing moves.
+/// (a vanishing bonus) nothing moves; G = 1 with no bonus at all is refused.
 #[test]
 fn the_entropy_bonus_spreads_pi_sel_and_zero_leaves_it() {
     let mut model = MockModel::new(20);
@@ -189,7 +189,8 @@ fn the_entropy_bonus_spreads_pi_sel_and_zero_leaves_it() {
         assert_eq!(last.lambda, 0.0);
         last.mean_p_final_entropy
     };
-    let without = last_entropy(0.0, &mut model);
+    // A bonus of 0 with G = 1 trains nothing and is refused; 1e-12 is "without" in effect.
+    let without = last_entropy(1e-12, &mut model);
     let with = last_entropy(1.0, &mut model);
     assert!(
         with > without + 0.1 && with <= (4f64).ln() + 1e-6,
@@ -201,4 +202,10 @@ fn the_entropy_bonus_spreads_pi_sel_and_zero_leaves_it() {
     };
     let e = train(&mut model, &train_set, &bad, TrainOptions::default()).unwrap_err();
     assert!(e.to_string().contains("entropy_coef"), "{e}");
+    let idle = TrainConfig {
+        entropy_coef: 0.0,
+        ..cfg.clone()
+    };
+    let e = train(&mut model, &train_set, &idle, TrainOptions::default()).unwrap_err();
+    assert!(e.to_string().contains("group_size"), "{e}");
 }

@@ -71,15 +71,18 @@ pub fn run_main(study: &mut Study) -> anyhow::Result<MainRun> {
     let tcfg = study.train_config(&cal);
     let train_dir = study.trained_arm("main", &tcfg)?;
     let interval = study.cfg.interval;
+    // With one mode enabled there is no choice of mode to describe.
+    let several = adanav::mode::ModeSet::from_kind(&study.cfg.train.modes)
+        .map(|m| m.modes().len() > 1)
+        .unwrap_or(true);
+    let always = if several {
+        "reasoning at every decision step (mode uniform over the enabled ones)"
+    } else {
+        "reasoning at every decision step"
+    };
     let mut v = vec![
         evaluated(study, "base", "no reasoning", Reasoning::None, None)?,
-        evaluated(
-            study,
-            "always",
-            "reasoning at every decision step (mode uniform)",
-            Reasoning::Always,
-            None,
-        )?,
+        evaluated(study, "always", always, Reasoning::Always, None)?,
         evaluated(
             study,
             &format!("interval-{interval}"),

@@ -316,10 +316,44 @@ pub fn read_config(path: Option<&Path>) -> anyhow::Result<StudyConfig> {
         Some(p) => {
             let text =
                 std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))?
+            parse_config(&text).with_context(|| format!("parsing {}", p.display()))?
         }
         None => StudyConfig::default(),
     })
+}
+
+/// The struct-valued fields of `TrainConfig`: a study config's table for one of them is laid
+/// over the study default's field by field.
+const TRAIN_SECTIONS: &[&str] = &["prior", "schedule", "reward", "agent", "uar", "history"];
+
+/// Parses a study config. A `[train]` table is laid over the study's own training defaults
+/// (its modes, prior units, sizes), not over `TrainConfig`'s (the paper's): with plain
+/// serde defaults, a config that set one training key silently got the paper's prior in
+/// nats and all three modes. Keys replace the default's value, except that the tables of
+/// [`TRAIN_SECTIONS`] are merged key by key.
+pub fn parse_config(text: &str) -> anyhow::Result<StudyConfig> {
+    let mut user: toml::Table = toml::from_str(text)?;
+    if let Some(train) = user.remove("train") {
+        let toml::Value::Table(train) = train else {
+            anyhow::bail!("`train` must be a table ([train])");
+        };
+        let mut base = toml::Table::try_from(&StudyConfig::default().train)
+            .context("serialising the study's training defaults")?;
+        for (k, v) in train {
+            match (base.get_mut(&k), v) {
+                (Some(toml::Value::Table(b)), toml::Value::Table(u))
+                    if TRAIN_SECTIONS.contains(&k.as_str()) =>
+                {
+                    b.extend(u);
+                }
+                (_, v) => {
+                    base.insert(k, v);
+                }
+            }
+        }
+        user.insert("train".into(), toml::Value::Table(base));
+    }
+    Ok(user.try_into()?)
 }
 
 /// The committed UAR blocks of the full-size study with the default pairing (relative to
