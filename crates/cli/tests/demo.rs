@@ -109,6 +109,48 @@ fn demo_pipeline_writes_a_complete_report_and_resumes() {
             "checkpoint file {f} missing"
         );
     }
+    // The pretraining benchmark on the same config: 2 batches (1 warm-up, 1 measured).
+    adanav(
+        &[
+            "bench-pretrain",
+            "--config",
+            "pretrain.toml",
+            "--max-episodes",
+            "4",
+            "--warmup",
+            "1",
+            "--batches",
+            "1",
+            "--json",
+            "bench.json",
+        ],
+        root,
+    );
+    let bench: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("bench.json")).unwrap()).unwrap();
+    let st = &bench["stages"];
+    assert_eq!(st["batches"], 1, "{bench}");
+    assert!(bench["examples_per_s"].as_f64().unwrap() > 0.0, "{bench}");
+    let (pos, real) = (
+        st["positions"].as_u64().unwrap(),
+        st["real_positions"].as_u64().unwrap(),
+    );
+    assert!(real > 0 && real <= pos, "{bench}");
+    assert!(st["backward_s"].as_f64().unwrap() > 0.0, "{bench}");
+    // Asking for more batches than the data gives is an error naming the flag.
+    let more = Command::new(env!("CARGO_BIN_EXE_adanav"))
+        .args([
+            "bench-pretrain",
+            "--config",
+            "pretrain.toml",
+            "--max-episodes",
+            "4",
+        ])
+        .current_dir(root)
+        .output()
+        .unwrap();
+    assert!(!more.status.success());
+    assert!(String::from_utf8_lossy(&more.stderr).contains("--max-episodes"));
     std::fs::write(root.join("demo.toml"), DEMO).unwrap();
     // --retrain: the committed UAR blocks belong to the committed model, not this one.
     adanav(
