@@ -191,10 +191,45 @@ struct LayerNorm {
 impl LayerNorm {
     /// Per row: mean and reciprocal standard deviation.
     fn stats(row: &[f32], eps: f32) -> (f32, f32) {
-        let n = row.len() as f32;
-        let mean = row.iter().sum::<f32>() / n;
-        let var = row.iter().map(|&x| (x - mean) * (x - mean)).sum::<f32>() / n;
-        (mean, 1.0 / (var + eps).sqrt())
+        layer_norm_stats(row, eps)
+    }
+}
+
+/// A row's mean and reciprocal standard deviation, as layer normalisation uses them.
+pub(crate) fn layer_norm_stats(row: &[f32], eps: f32) -> (f32, f32) {
+    let n = row.len() as f32;
+    let mean = row.iter().sum::<f32>() / n;
+    let var = row.iter().map(|&x| (x - mean) * (x - mean)).sum::<f32>() / n;
+    (mean, 1.0 / (var + eps).sqrt())
+}
+
+/// One row's layer-norm gradient for the output gradient `g`: writes `dx` into `dst` and
+/// adds the row's terms of the scale and shift gradients into `gw` and `gb` (`xhat` is
+/// scratch of the row's length).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn layer_norm_row_backward(
+    row: &[f32],
+    g: &[f32],
+    w: &[f32],
+    (mean, rstd): (f32, f32),
+    xhat: &mut [f32],
+    dst: &mut [f32],
+    gw: &mut [f32],
+    gb: &mut [f32],
+) {
+    let n = w.len();
+    let (mut m1, mut m2) = (0f32, 0f32);
+    for k in 0..n {
+        xhat[k] = (row[k] - mean) * rstd;
+        let gwk = g[k] * w[k];
+        m1 += gwk;
+        m2 += gwk * xhat[k];
+        gw[k] += g[k] * xhat[k];
+        gb[k] += g[k];
+    }
+    let (m1, m2) = (m1 / n as f32, m2 / n as f32);
+    for k in 0..n {
+        dst[k] = rstd * (g[k] * w[k] - m1 - xhat[k] * m2);
     }
 }
 
@@ -243,20 +278,8 @@ impl CustomOp3 for LayerNorm {
         let mut gb = vec![0f32; n];
         let mut xhat = vec![0f32; n];
         for ((row, g), dst) in xs.chunks(n).zip(gs.chunks(n)).zip(gx.chunks_mut(n)) {
-            let (mean, rstd) = Self::stats(row, self.eps);
-            let (mut m1, mut m2) = (0f32, 0f32);
-            for k in 0..n {
-                xhat[k] = (row[k] - mean) * rstd;
-                let gwk = g[k] * ws[k];
-                m1 += gwk;
-                m2 += gwk * xhat[k];
-                gw[k] += g[k] * xhat[k];
-                gb[k] += g[k];
-            }
-            let (m1, m2) = (m1 / n as f32, m2 / n as f32);
-            for k in 0..n {
-                dst[k] = rstd * (g[k] * ws[k] - m1 - xhat[k] * m2);
-            }
+            let st = Self::stats(row, self.eps);
+            layer_norm_row_backward(row, g, &ws, st, &mut xhat, dst, &mut gw, &mut gb);
         }
         Ok((
             Some(Tensor::from_vec(gx, x.shape(), x.device())?),

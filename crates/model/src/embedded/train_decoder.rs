@@ -22,6 +22,7 @@ use rayon::prelude::*;
 
 use super::attention::{self, Probs, SeqRows};
 use super::engine::matmul;
+use super::ops::{layer_norm_row_backward, layer_norm_stats};
 use super::transformer::Decoder;
 use crate::error::{ModelError, Result};
 
@@ -146,9 +147,7 @@ impl Norm {
             .zip(x.par_chunks(CHUNK * n))
             .for_each(|((yc, sc), xc)| {
                 for ((dst, s), row) in yc.chunks_mut(n).zip(sc.iter_mut()).zip(xc.chunks(n)) {
-                    let mean = row.iter().sum::<f32>() / n as f32;
-                    let var = row.iter().map(|&v| (v - mean) * (v - mean)).sum::<f32>() / n as f32;
-                    let rstd = 1.0 / (var + EPS).sqrt();
+                    let (mean, rstd) = layer_norm_stats(row, EPS);
                     for k in 0..n {
                         dst[k] = (row[k] - mean) * rstd * self.w[k] + self.b[k];
                     }
@@ -170,22 +169,10 @@ impl Norm {
             .map(|(((dc, xc), gc), sc)| {
                 let (mut gw, mut gb) = (vec![0f32; n], vec![0f32; n]);
                 let mut xhat = vec![0f32; n];
-                for (((dst, row), gr), &(mean, rstd)) in
+                for (((dst, row), gr), &st) in
                     dc.chunks_mut(n).zip(xc.chunks(n)).zip(gc.chunks(n)).zip(sc)
                 {
-                    let (mut m1, mut m2) = (0f32, 0f32);
-                    for k in 0..n {
-                        xhat[k] = (row[k] - mean) * rstd;
-                        let gwk = gr[k] * self.w[k];
-                        m1 += gwk;
-                        m2 += gwk * xhat[k];
-                        gw[k] += gr[k] * xhat[k];
-                        gb[k] += gr[k];
-                    }
-                    let (m1, m2) = (m1 / n as f32, m2 / n as f32);
-                    for k in 0..n {
-                        dst[k] = rstd * (gr[k] * self.w[k] - m1 - xhat[k] * m2);
-                    }
+                    layer_norm_row_backward(row, gr, &self.w, st, &mut xhat, dst, &mut gw, &mut gb);
                 }
                 (gw, gb)
             })
