@@ -529,20 +529,10 @@ impl Vla {
             rows.push(SeqRows { start: at, len });
             at += len;
         }
-        let xv = x.flatten_all()?.to_vec1::<f32>()?;
-        let mut packed = Vec::with_capacity(at * d);
-        for (bi, &len) in lens.iter().enumerate() {
-            packed.extend_from_slice(&xv[bi * t * d..(bi * t + len) * d]);
-        }
+        let packed = to_packed(&x.flatten_all()?.to_vec1::<f32>()?, &rows, t, d);
         let (hp, tape) = host.forward(&packed, &rows)?;
-        // Back to the padded layout the losses index (`b * t + position`); padding rows,
-        // which no loss reads, are zero.
-        let mut hv = vec![0f32; b * t * d];
-        for (bi, r) in rows.iter().enumerate() {
-            hv[bi * t * d..(bi * t + r.len) * d]
-                .copy_from_slice(&hp[r.start * d..(r.start + r.len) * d]);
-        }
-        let h = Var::from_vec(hv, (b * t, d), &self.device)?;
+        // Back to the padded layout the losses index (`b * t + position`).
+        let h = Var::from_vec(to_padded(&hp, &rows, t, d), (b * t, d), &self.device)?;
         let (loss, aux) =
             self.head_losses(h.as_tensor(), t, targets, weights, frame_actions, copy)?;
         Ok(HostPass {
@@ -571,15 +561,10 @@ impl Vla {
         let mut emb = Vec::with_capacity(passes.len());
         let d = host.width();
         for p in passes {
-            let n = p.rows.iter().map(|r| r.len).sum::<usize>();
-            let mut gh = vec![0f32; n * d];
-            if let Some(g) = grads.remove(p.h.as_tensor()) {
-                let gv = g.flatten_all()?.to_vec1::<f32>()?;
-                for (bi, r) in p.rows.iter().enumerate() {
-                    gh[r.start * d..(r.start + r.len) * d]
-                        .copy_from_slice(&gv[bi * p.t * d..(bi * p.t + r.len) * d]);
-                }
-            }
+            let gh = match grads.remove(p.h.as_tensor()) {
+                Some(g) => to_packed(&g.flatten_all()?.to_vec1::<f32>()?, &p.rows, p.t, d),
+                None => vec![0f32; p.rows.iter().map(|r| r.len).sum::<usize>() * d],
+            };
             let (gx, g) = host.backward(&p.tape, &gh)?;
             match &mut dec {
                 Some(acc) => {
@@ -591,12 +576,7 @@ impl Vla {
                 }
                 None => dec = Some(g),
             }
-            let mut gxv = vec![0f32; p.rows.len() * p.t * d];
-            for (bi, r) in p.rows.iter().enumerate() {
-                gxv[bi * p.t * d..(bi * p.t + r.len) * d]
-                    .copy_from_slice(&gx[r.start * d..(r.start + r.len) * d]);
-            }
-            let gxt = Tensor::from_vec(gxv, p.x.shape(), &self.device)?;
+            let gxt = Tensor::from_vec(to_padded(&gx, &p.rows, p.t, d), p.x.shape(), &self.device)?;
             emb.push((p.x * gxt)?.sum_all()?);
         }
         if !emb.is_empty() {
@@ -737,4 +717,26 @@ impl Vla {
     pub fn log_softmax(logits: &Tensor) -> Result<Tensor> {
         Ok(candle_nn::ops::log_softmax(logits, D::Minus1)?)
     }
+}
+
+/// The rows of `seqs` gathered from a padded `[B, t, d]` buffer (sequence `b` at rows
+/// `b * t ..`) into the packed layout the rows describe.
+fn to_packed(padded: &[f32], seqs: &[SeqRows], t: usize, d: usize) -> Vec<f32> {
+    let mut out = vec![0f32; seqs.iter().map(|r| r.len).sum::<usize>() * d];
+    for (b, r) in seqs.iter().enumerate() {
+        out[r.start * d..(r.start + r.len) * d]
+            .copy_from_slice(&padded[b * t * d..(b * t + r.len) * d]);
+    }
+    out
+}
+
+/// The inverse of [`to_packed`]: packed rows back to the padded `[B, t, d]` layout, with
+/// zero padding rows (which no loss reads).
+fn to_padded(packed: &[f32], seqs: &[SeqRows], t: usize, d: usize) -> Vec<f32> {
+    let mut out = vec![0f32; seqs.len() * t * d];
+    for (b, r) in seqs.iter().enumerate() {
+        out[b * t * d..(b * t + r.len) * d]
+            .copy_from_slice(&packed[r.start * d..(r.start + r.len) * d]);
+    }
+    out
 }
