@@ -132,7 +132,7 @@ where
     let modes = ModeSet::from_kind(&cfg.modes).map_err(err)?;
     let f = model.feature_dims();
     let dims = UarDims {
-        history: EntropyHistory::feature_len(modes.num_outputs()),
+        history: EntropyHistory::feature_len(&cfg.agent.history, modes.num_outputs()),
         obs: f.obs,
         instr: f.instr,
         outputs: modes.num_outputs(),

@@ -711,7 +711,10 @@ impl Trigger {
         // As run_eval builds it.
         let (trigger, uar, prior) =
             adanav_model::eval_run::build_trigger(r, policy.as_ref()).map_err(err)?;
-        let history_cfg = adanav::AgentConfig::default().history;
+        // The history features the block was trained with.
+        let history_cfg = policy
+            .as_ref()
+            .map_or_else(HistoryConfig::default, |p| p.history);
         Ok(Trigger {
             trigger,
             hist: EntropyHistory::new(history_cfg, modes.num_outputs()),
@@ -726,10 +729,15 @@ impl Trigger {
     }
 
     /// Starts an episode: clears the history and seeds the random stream from (seed,
-    /// episode id, rollout index) as the agent loop does.
-    #[pyo3(signature = (episode_id, rollout_index=0))]
-    fn begin(&mut self, episode_id: &str, rollout_index: u64) {
-        self.hist = EntropyHistory::new(self.history_cfg, self.modes.num_outputs());
+    /// episode id, rollout index) as the agent loop does. `instruction` feeds a block
+    /// trained with progress features (its length in words is one).
+    #[pyo3(signature = (episode_id, rollout_index=0, instruction=""))]
+    fn begin(&mut self, episode_id: &str, rollout_index: u64, instruction: &str) {
+        self.hist = EntropyHistory::for_instruction(
+            self.history_cfg,
+            self.modes.num_outputs(),
+            instruction,
+        );
         self.rng = adanav::decision_rng(adanav::rollout_seed(self.seed, episode_id, rollout_index));
         self.decision_step = 0;
     }
@@ -741,13 +749,15 @@ impl Trigger {
     }
 
     /// One decision for a draft action's entropy: the mode to reason in (`None` = act
-    /// without reasoning) and p_final for the lambda-based kinds.
-    #[pyo3(signature = (entropy, obs_feature=None, instruction_feature=None))]
+    /// without reasoning) and p_final for the lambda-based kinds. `draft_stop`: whether the
+    /// draft action is STOP (a progress feature of blocks trained with them).
+    #[pyo3(signature = (entropy, obs_feature=None, instruction_feature=None, draft_stop=false))]
     fn decide(
         &mut self,
         entropy: f64,
         obs_feature: Option<Vec<f32>>,
         instruction_feature: Option<Vec<f32>>,
+        draft_stop: bool,
     ) -> PyResult<(Option<String>, Option<Vec<f64>>)> {
         if !entropy.is_finite() || entropy < 0.0 {
             return Err(err(format!(
@@ -755,6 +765,7 @@ impl Trigger {
             )));
         }
         self.hist.push(entropy);
+        self.hist.set_draft_stop(draft_stop);
         let pi_sel = match (&self.uar, self.trigger.needs_uar()) {
             (Some(u), true) => {
                 let (Some(o), Some(i)) = (&obs_feature, &instruction_feature) else {

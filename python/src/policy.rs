@@ -3,9 +3,7 @@
 
 use std::path::Path;
 
-use adanav::checkpoint::load_meta;
-use adanav::schedule::lambda_at;
-use adanav::{Calibration, ModeSetKind, PriorConfig, TriggerKind, UarBlock};
+use adanav::{Calibration, ModeSetKind, PriorConfig, TriggerKind};
 use adanav_eval::ReasoningMode;
 use adanav_model::eval_run::{LearnedPolicy, Reasoning};
 use pyo3::prelude::*;
@@ -44,28 +42,6 @@ pub(crate) fn learned_kind(reasoning: &str) -> Option<TriggerKind> {
     }
 }
 
-/// A trained block from an `adanav train` run directory, with the schedule's lambda where
-/// training stopped, its prior and its modes.
-pub(crate) fn load_uar(dir: &Path) -> PyResult<(UarBlock, f64, PriorConfig, ModeSetKind)> {
-    let meta = load_meta(dir)
-        .map_err(|e| err(format!("reading the training run {}: {e}", dir.display())))?
-        .ok_or_else(|| {
-            err(format!(
-                "{} holds no checkpoint.json: train a UAR block there first",
-                dir.display()
-            ))
-        })?;
-    let path = dir.join(&meta.uar_file);
-    let uar = UarBlock::load(&path, meta.dims)
-        .map_err(|e| err(format!("loading the UAR block {}: {e}", path.display())))?;
-    let lambda = lambda_at(
-        &meta.config.schedule,
-        meta.iterations_done,
-        meta.config.iterations,
-    );
-    Ok((uar, lambda, meta.config.prior, meta.config.modes))
-}
-
 /// `--reasoning` with `--uar` / `--calibration`: the heuristic trigger, or the
 /// lambda-based policy (whose trained modes replace `modes`).
 pub(crate) fn resolve(
@@ -81,31 +57,21 @@ pub(crate) fn resolve(
         return Ok((r, None, modes));
     };
     if let Some(dir) = uar {
-        let (uar, lambda, prior, trained) = load_uar(dir)?;
-        let policy = LearnedPolicy {
-            kind,
-            uar: Some(uar),
-            prior,
-            lambda,
-        };
+        let (policy, trained) = LearnedPolicy::from_run(dir, kind)
+            .map_err(|e| err(format!("reading the training run {}: {e}", dir.display())))?;
         return Ok((Reasoning::None, Some(policy), trained));
     }
     match (kind, calibration) {
         (TriggerKind::PriorOnly, Some(p)) => {
             let cal =
                 Calibration::load(p).map_err(|e| err(format!("reading {}: {e}", p.display())))?;
-            let policy = LearnedPolicy {
-                kind,
-                uar: None,
-                // As `adanav eval --calibration`: delta and sigma in calibrated spreads; a
-                // calibration written before spreads were recorded keeps the paper's nats.
-                prior: cal.apply(if cal.spread > 0.0 {
-                    PriorConfig::in_spreads()
-                } else {
-                    PriorConfig::default()
-                }),
-                lambda: 1.0,
-            };
+            // As `adanav eval --calibration`: delta and sigma in calibrated spreads; a
+            // calibration written before spreads were recorded keeps the paper's nats.
+            let policy = LearnedPolicy::prior_only(cal.apply(if cal.spread > 0.0 {
+                PriorConfig::in_spreads()
+            } else {
+                PriorConfig::default()
+            }));
             Ok((Reasoning::None, Some(policy), modes))
         }
         _ => Err(err(format!(

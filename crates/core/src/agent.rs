@@ -131,7 +131,26 @@ pub struct Agent<'a> {
     pub success_distance: f64,
     /// Root seed.
     pub seed: u64,
+    /// Replays: rollouts whose first decisions are forced ([`Script`], by rollout index);
+    /// `None` for ordinary rollouts.
+    pub scripts: Option<&'a Scripts>,
 }
+
+/// A replayed rollout (Heuristic-to-RL's branch credit, [`crate::train`]): it takes the
+/// random streams of rollout `seed_of` and the output indices `forced` at its first
+/// decisions, after which the trigger decides as usual. The model and the simulator are
+/// deterministic given the seed, so the forced prefix retraces the original rollout and a
+/// flipped last entry branches it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Script {
+    /// The rollout index whose seed the replay takes.
+    pub seed_of: u64,
+    /// Output indices of the first `forced.len()` decisions.
+    pub forced: Vec<usize>,
+}
+
+/// Scripts by the rollout index of the replay.
+pub type Scripts = std::collections::BTreeMap<u64, Script>;
 
 /// One model decision as the env step that executes its first primitive records it: the
 /// draft's action entropy (the value the trigger decided on), the chosen mode, the
@@ -254,6 +273,8 @@ pub struct AgentEpisode {
     /// The model call to write into the next env step's record.
     pending: Option<ModelCall>,
     decision_steps: u32,
+    /// Forced output indices of the first decisions (a replay's [`Script`]).
+    forced: Vec<usize>,
     clock: Instant,
 }
 
@@ -512,7 +533,14 @@ impl Agent<'_> {
         scene_id: &str,
         rollout_index: u64,
     ) -> Result<AgentEpisode> {
-        let seed = rollout_seed(self.seed, &start.episode_id, rollout_index);
+        let script = self.scripts.and_then(|s| s.get(&rollout_index));
+        let seed_index = script.map_or(rollout_index, |s| s.seed_of);
+        let seed = rollout_seed(self.seed, &start.episode_id, seed_index);
+        let hist = EntropyHistory::for_instruction(
+            self.cfg.history,
+            self.modes.num_outputs(),
+            &start.instruction,
+        );
         let start = EpisodeStart { seed, ..start };
         model.begin(slot, &start)?;
         Ok(AgentEpisode {
@@ -532,10 +560,11 @@ impl Agent<'_> {
                 seed,
             },
             rng: decision_rng(seed),
-            hist: EntropyHistory::new(self.cfg.history, self.modes.num_outputs()),
+            hist,
             queue: VecDeque::new(),
             pending: None,
             decision_steps: 0,
+            forced: script.map(|s| s.forced.clone()).unwrap_or_default(),
             clock: Instant::now(),
         })
     }
@@ -595,6 +624,8 @@ impl Agent<'_> {
             let h = action_entropy(&d.distributions, self.cfg.entropy_bound);
             let r = &mut *item.episode;
             r.hist.push(h.value);
+            r.hist
+                .set_draft_stop(d.actions.first() == Some(&Action::Stop));
             entropies.push(h);
             feats.push(r.hist.features());
         }
@@ -618,7 +649,7 @@ impl Agent<'_> {
         for (k, item) in due.iter_mut().enumerate() {
             let pi = pi_sel.as_ref().map(|p| p[k].as_slice());
             let r = &mut *item.episode;
-            let dec = self.trigger.decide(
+            let mut dec = self.trigger.decide(
                 r.decision_steps,
                 &r.hist,
                 pi,
@@ -626,6 +657,17 @@ impl Agent<'_> {
                 n_out,
                 &mut r.rng,
             )?;
+            // A replay's forced prefix: the trigger still drew (its random stream stays in
+            // step with the original rollout's); only the outcome is replaced.
+            if let Some(&forced) = r.forced.get(r.decision_steps as usize) {
+                if forced >= n_out {
+                    return Err(CoreError::config(
+                        "script",
+                        format!("forced output {forced} at a block with {n_out} outputs"),
+                    ));
+                }
+                dec.index = forced;
+            }
             r.hist.record_decision(dec.index);
             r.decision_steps += 1;
             if let (Some(p), Some(prior)) = (&dec.p_final, &dec.prior) {

@@ -284,6 +284,11 @@ pub struct RewardConfig {
     pub success_distance: f64,
     /// eps added to the group std when normalising returns (default: 1e-8).
     pub advantage_eps: f64,
+    /// Metres of progress one reasoning call costs, charged at the step of the call on top
+    /// of the token cost (default: 0.0, the paper's token cost alone). A cost in the units
+    /// of the reward's progress, whatever the text's length: the dial that moves a trained
+    /// block along the SR-versus-calls frontier.
+    pub call_cost: f64,
 }
 
 impl Default for RewardConfig {
@@ -298,6 +303,7 @@ impl Default for RewardConfig {
             success_bonus: 0.0,
             success_distance: 3.0,
             advantage_eps: 1e-8,
+            call_cost: 0.0,
         }
     }
 }
@@ -393,11 +399,74 @@ pub struct UarConfig {
     /// Std of the normal initialisation of all weights and the bias; 0 = zeros, which
     /// makes pi_sel uniform at the start (default: 0.0).
     pub init_std: f64,
+    /// Initial bias of every reasoning output against "none", in logits (default: 0.0;
+    /// not the paper's). A negative value starts pi_sel sparse (-3: about one call in 20
+    /// decisions), so that training rollouts explore the few-calls regime a budget
+    /// operates in rather than reasoning at half the decisions, where a summary already
+    /// in context leaves another call little to add.
+    pub reason_bias: f64,
 }
 
 impl Default for UarConfig {
     fn default() -> Self {
-        UarConfig { init_std: 0.0 }
+        UarConfig {
+            init_std: 0.0,
+            reason_bias: 0.0,
+        }
+    }
+}
+
+/// Where a decision's learning signal comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Credit {
+    /// The paper's: one group-normalised advantage per rollout, shared by all its
+    /// decisions (default).
+    #[default]
+    Group,
+    /// Counterfactual credit per decision: sampled decisions of each rollout are replayed
+    /// both ways (reason / not) with the same seeds, and the difference of the two
+    /// returns is that decision's advantage ([`BranchConfig`]; not the paper's).
+    Branch,
+}
+
+/// How the branch credit's advantages train the block.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BranchLoss {
+    /// Regress the logit margin `p_mode(m) - p_mode(none)` on the decision's advantage
+    /// (squared error): the block learns the value of reasoning at a state, so argmax
+    /// reasons where it is positive and a threshold ranks states by it; it cannot saturate
+    /// the way a softmax policy gradient does (default).
+    #[default]
+    Regression,
+    /// `-A (pi_sel(m) - pi_sel(none))`: the policy gradient with both actions' values
+    /// known (its gradient vanishes once pi_sel saturates).
+    PolicyGradient,
+}
+
+/// Settings of [`Credit::Branch`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BranchConfig {
+    /// Decisions branched per rollout, drawn uniformly without replacement (default: 4).
+    pub decisions_per_rollout: usize,
+    /// How the advantages train the block (default: regression).
+    pub loss: BranchLoss,
+    /// The regression's target scale: logits of margin per metre of advantage (default:
+    /// 10). The margin sets pi_sel, which the training rollouts sample: at 10, a call
+    /// that loses its 0.2 m cost has pi_sel(reason) ~ 0.12 and one that gains 0.5 m ~ 0.99,
+    /// so exploration concentrates where reasoning is worth its cost.
+    pub logits_per_metre: f64,
+}
+
+impl Default for BranchConfig {
+    fn default() -> Self {
+        BranchConfig {
+            decisions_per_rollout: 4,
+            loss: BranchLoss::Regression,
+            logits_per_metre: 10.0,
+        }
     }
 }
 
@@ -447,6 +516,10 @@ pub struct TrainConfig {
     /// onto one output, after which a greedy base model's rollouts are identical and every
     /// advantage is zero for good.
     pub entropy_coef: f64,
+    /// Where the decisions' learning signal comes from (default: group, the paper's).
+    pub credit: Credit,
+    /// Settings of the branch credit.
+    pub branch: BranchConfig,
 }
 
 impl Default for TrainConfig {
@@ -470,6 +543,8 @@ impl Default for TrainConfig {
             agent: AgentConfig::default(),
             uar: UarConfig::default(),
             entropy_coef: 0.0,
+            credit: Credit::Group,
+            branch: BranchConfig::default(),
         }
     }
 }
@@ -480,7 +555,7 @@ impl TrainConfig {
         if self.group_size < 1 {
             return Err(CoreError::config("train.group_size", "must be at least 1"));
         }
-        if self.group_size == 1 && self.entropy_coef == 0.0 {
+        if self.group_size == 1 && self.entropy_coef == 0.0 && self.credit == Credit::Group {
             // Advantages are normalised within each episode's group, so a group of one has
             // advantage 0 and only the entropy bonus moves pi_sel.
             return Err(CoreError::config(
@@ -509,6 +584,34 @@ impl TrainConfig {
                 "train.reward.l_window",
                 "must be > 0 tokens",
             ));
+        }
+        if !(self.reward.call_cost.is_finite() && self.reward.call_cost >= 0.0) {
+            return Err(CoreError::config(
+                "train.reward.call_cost",
+                "must be a number >= 0 (metres of progress per reasoning call)",
+            ));
+        }
+        if self.credit == Credit::Branch {
+            if self.branch.decisions_per_rollout < 1 {
+                return Err(CoreError::config(
+                    "train.branch.decisions_per_rollout",
+                    "must be at least 1 with credit = \"branch\"",
+                ));
+            }
+            if !(self.branch.logits_per_metre.is_finite() && self.branch.logits_per_metre > 0.0) {
+                return Err(CoreError::config(
+                    "train.branch.logits_per_metre",
+                    "must be a number > 0",
+                ));
+            }
+            if self.reward.reference != CostReference::Zero {
+                // Two replays are no group: the paper's group reference has no meaning.
+                return Err(CoreError::config(
+                    "train.reward.reference",
+                    "credit = \"branch\" compares two replays, not a group: set \
+                     reference = \"zero\"",
+                ));
+            }
         }
         self.prior.validate()?;
         if !(self.entropy_coef.is_finite() && self.entropy_coef >= 0.0) {

@@ -13,6 +13,23 @@
 //! | 5 | steps since the last reasoning call (or since the start), min(s, cap) / cap | [0, 1] |
 //! | 6.. | one-hot of the last reasoning mode's output index (index 0 = none so far) | {0, 1} |
 //!
+//! With `progress_features` (not the paper's; off by default so that blocks trained without
+//! them keep loading) four more follow the one-hot. They let a linear block tell *when* in an
+//! episode it is, which the capped counter above cannot once it saturates: a block that has
+//! not reasoned sees decision 12 and decision 30 alike, while the decisions that pay (the
+//! approach to the goal, where the stop is decided) lie late in an episode whose length
+//! scales with its instruction.
+//!
+//! | index | feature | unit / range |
+//! |---|---|---|
+//! | +0 | decisions taken so far / 40 (uncapped) | >= 0 |
+//! | +1 | instruction length in words / 40 | >= 0 |
+//! | +2 | the draft action of this decision is STOP | {0, 1} |
+//! | +3 | reasoning calls so far / 5 (uncapped) | >= 0 |
+//!
+//! A linear logit over +0 and +1 places its boundary at "decisions ~ c x words", i.e. at a
+//! fixed share of the expected path, which is how far the agent is likely to be.
+//!
 //! All entries are empty-history safe (0 before the first step). The history stores the
 //! draft entropies, i.e. those of the action generated before any reasoning at that step,
 //! because they are what the trigger decides on and are comparable across steps.
@@ -21,6 +38,15 @@ use serde::{Deserialize, Serialize};
 
 /// Number of features before the last-mode one-hot.
 pub const BASE_FEATURES: usize = 6;
+
+/// Number of progress features after the one-hot (with `progress_features`).
+pub const PROGRESS_FEATURES: usize = 4;
+
+/// Scale of the decision count and of the instruction length (both per 40).
+const PROGRESS_SCALE: f64 = 40.0;
+
+/// Scale of the reasoning-call count (per 5).
+const CALLS_SCALE: f64 = 5.0;
 
 /// Settings of the history features.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -32,6 +58,9 @@ pub struct HistoryConfig {
     pub slope_window: usize,
     /// Steps-since-reasoning saturation, steps (default: 10).
     pub steps_cap: u32,
+    /// Append the progress features (decision count, instruction length, draft is STOP,
+    /// calls so far; default: false, the paper's inputs).
+    pub progress_features: bool,
 }
 
 impl Default for HistoryConfig {
@@ -40,6 +69,7 @@ impl Default for HistoryConfig {
             ema_alpha: 0.3,
             slope_window: 4,
             steps_cap: 10,
+            progress_features: false,
         }
     }
 }
@@ -55,6 +85,10 @@ pub struct EntropyHistory {
     ema: f64,
     steps_since_reasoning: u32,
     last_mode: usize,
+    decisions: u32,
+    calls: u32,
+    instruction_words: usize,
+    draft_stop: bool,
 }
 
 impl EntropyHistory {
@@ -69,12 +103,38 @@ impl EntropyHistory {
             ema: 0.0,
             steps_since_reasoning: 0,
             last_mode: 0,
+            decisions: 0,
+            calls: 0,
+            instruction_words: 0,
+            draft_stop: false,
         }
     }
 
-    /// Length of the feature vector: `BASE_FEATURES + num_outputs`.
-    pub fn feature_len(num_outputs: usize) -> usize {
-        BASE_FEATURES + num_outputs
+    /// An empty history that knows the episode's instruction (its length is a progress
+    /// feature).
+    pub fn for_instruction(cfg: HistoryConfig, num_outputs: usize, instruction: &str) -> Self {
+        EntropyHistory {
+            instruction_words: instruction.split_whitespace().count(),
+            ..EntropyHistory::new(cfg, num_outputs)
+        }
+    }
+
+    /// Length of the feature vector: `BASE_FEATURES + num_outputs`, plus
+    /// `PROGRESS_FEATURES` with `cfg.progress_features`.
+    pub fn feature_len(cfg: &HistoryConfig, num_outputs: usize) -> usize {
+        BASE_FEATURES
+            + num_outputs
+            + if cfg.progress_features {
+                PROGRESS_FEATURES
+            } else {
+                0
+            }
+    }
+
+    /// Marks whether the current decision's draft action is STOP (before the trigger reads
+    /// the features; reset by [`EntropyHistory::record_decision`]).
+    pub fn set_draft_stop(&mut self, stop: bool) {
+        self.draft_stop = stop;
     }
 
     /// Appends the entropy of a new decision step.
@@ -95,11 +155,14 @@ impl EntropyHistory {
     /// Records the outcome of the decision at the current step: `mode_index` 0 means no
     /// reasoning (the counter grows), otherwise the counter resets and the mode is kept.
     pub fn record_decision(&mut self, mode_index: usize) {
+        self.decisions = self.decisions.saturating_add(1);
+        self.draft_stop = false;
         if mode_index == 0 {
             self.steps_since_reasoning = self.steps_since_reasoning.saturating_add(1);
         } else {
             self.steps_since_reasoning = 0;
             self.last_mode = mode_index;
+            self.calls = self.calls.saturating_add(1);
         }
     }
 
@@ -154,6 +217,14 @@ impl EntropyHistory {
             *x = 1.0;
         }
         f.extend(one_hot);
+        if self.cfg.progress_features {
+            f.extend([
+                (self.decisions as f64 / PROGRESS_SCALE) as f32,
+                (self.instruction_words as f64 / PROGRESS_SCALE) as f32,
+                if self.draft_stop { 1.0 } else { 0.0 },
+                (self.calls as f64 / CALLS_SCALE) as f32,
+            ]);
+        }
         f
     }
 }
@@ -191,6 +262,41 @@ mod tests {
         // Slope over the last 4: 2, 3, 4, 0.5 -> cov/var = (-1.5*-1.375 - 0.5*-0.375
         // + 0.5*0.625 + 1.5*-2.875) / 5 = (2.0625 + 0.1875 + 0.3125 - 4.3125) / 5 = -0.35.
         assert!((h.slope() + 0.35).abs() < 1e-12);
-        assert_eq!(EntropyHistory::feature_len(3), f.len());
+        assert_eq!(
+            EntropyHistory::feature_len(&HistoryConfig::default(), 3),
+            f.len()
+        );
+    }
+
+    #[test]
+    fn progress_features_by_hand() {
+        let cfg = HistoryConfig {
+            progress_features: true,
+            ..HistoryConfig::default()
+        };
+        let mut h = EntropyHistory::for_instruction(cfg, 2, "walk past the sofa and stop");
+        assert_eq!(EntropyHistory::feature_len(&cfg, 2), 12);
+        let f = h.features();
+        assert_eq!(f.len(), 12);
+        // 0 decisions, 6 words / 40, no STOP draft, 0 calls.
+        assert_eq!(&f[8..], &[0.0, 0.15, 0.0, 0.0]);
+        for (i, stop) in [(0, false), (1, false), (0, true)] {
+            h.push(1.0);
+            h.set_draft_stop(stop);
+            if stop {
+                assert_eq!(h.features()[10], 1.0);
+            }
+            h.record_decision(i);
+        }
+        let f = h.features();
+        // 3 decisions, the STOP mark cleared by the decision, 1 call / 5.
+        assert_eq!(&f[8..], &[0.075, 0.15, 0.0, 0.2]);
+        // Past the steps-since cap the decision count still moves.
+        for _ in 0..30 {
+            h.push(1.0);
+            h.record_decision(0);
+        }
+        assert_eq!(h.features()[5], 1.0);
+        assert!((h.features()[8] - 33.0 / 40.0).abs() < 1e-6);
     }
 }

@@ -44,12 +44,13 @@ pub mod trigger;
 pub mod uar;
 
 pub use agent::{
+    Script, Scripts,
     decision_rng, push_step, rollout_seed, Agent, AgentEpisode, Deciding, DecisionMark,
     DecisionSample, ModelCall, Rollout, StepDecision, StreamStats,
 };
 pub use calibrate::{calibrate_tau0, Calibration};
 pub use config::{
-    AgentConfig, CalibrationConfig, CalibrationStatistic, CostReference, LengthBasis,
+    AgentConfig, BranchConfig, BranchLoss, CalibrationConfig, Credit, CalibrationStatistic, CostReference, LengthBasis,
     NoSuccessRule, PriorConfig, PriorUnits, RewardConfig, ScheduleConfig, ScheduleKind, Selection,
     TrainConfig, TriggerConfig, TriggerKind, UarConfig,
 };

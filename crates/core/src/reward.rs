@@ -12,7 +12,9 @@
 //!   default, zero, or no cost). [`CostReference::Zero`] replaces the group reference by 0
 //!   (an absolute budget; not the paper's).
 //! - Return (Eq. 12): `R = sum_t beta^(t-1) (r_t - w c_rea(t))`, t counting env steps from 1,
-//!   plus the optional success bonus added to the last step's reward (discounted with it).
+//!   plus the optional success bonus added to the last step's reward (discounted with it)
+//!   and, not the paper's, `call_cost` metres subtracted at every step that reasoned (a
+//!   step with reasoning tokens).
 //! - Group advantages: `A_g = (R_g - mean) / (std + eps)` within the G rollouts of one
 //!   episode, std the population std; a group whose returns are all equal gets zeros.
 
@@ -126,6 +128,9 @@ pub fn task_return(o: &RolloutOutcome, l_ref: Option<f64>, cfg: &RewardConfig) -
     let mut discount = 1.0;
     for (t, (r_t, c_t)) in r.iter().zip(&c).enumerate() {
         let mut reward = r_t - cfg.cost_weight * c_t;
+        if o.steps[t].reasoning_tokens > 0 {
+            reward -= cfg.call_cost;
+        }
         if t + 1 == n && o.success {
             reward += cfg.success_bonus;
         }
@@ -209,6 +214,12 @@ mod tests {
         };
         let s = RolloutOutcome { success: true, ..o };
         assert!((task_return(&s, Some(2.0), &bonus) - 0.75).abs() < 1e-12);
+        // A call cost of 0.5 m at the two reasoning steps: - 0.5 - 0.25 * 0.5.
+        let per_call = RewardConfig {
+            call_cost: 0.5,
+            ..cfg
+        };
+        assert!((task_return(&o, Some(2.0), &per_call) - (0.25 - 0.625)).abs() < 1e-12);
     }
 
     #[test]

@@ -12,6 +12,29 @@
 //! 6. **log**: one JSON line per iteration, same keys every time (`train_log.jsonl`);
 //! 7. **checkpoint**: atomic, every `checkpoint_every` iterations and at the end of a call.
 //!
+//! With `credit = "branch"` (not the paper's) steps 2-4 are replaced by counterfactual
+//! credit per decision. The model and the simulator are deterministic given a rollout's
+//! seed, so a rollout can be replayed up to a decision and continued both ways:
+//!
+//! 2'. **branch**: from each rollout, `branch.decisions_per_rollout` decisions k are drawn;
+//!     each is replayed twice with the rollout's seed, its decisions before k forced
+//!     ([`crate::agent::Script`]), at k once without reasoning and once in a mode (the
+//!     most probable mode of p_final there), and after k by the argmax of p_final at the
+//!     iteration's lambda (the policy being improved, prior fused);
+//! 3'. **advantages**: `A_k = R(reason at k) - R(no reasoning at k)`, the two replays'
+//!     returns (their shared prefix cancels), in metres (for the policy gradient divided
+//!     by the root mean square of the iteration's A_k);
+//! 4'. **loss**: by default a regression of the logit margin `p_mode(mode) - p_mode(none)`
+//!     at s_k on `branch.logits_per_metre x A_k` (squared error; the block learns the
+//!     value of reasoning at a state, and pi_sel follows it);
+//!     or (`branch.loss = "policy_gradient"`) `-(1/#branches) sum_k A_k (pi_sel(mode | s_k) - pi_sel(none | s_k))`, the
+//!     policy gradient with both actions' values known at s_k; each decision gets its own,
+//!     signed signal instead of a share of one episode-level advantage, which is what made
+//!     the group loss collapse onto "never reason" (Thinkless and AdaCoT report the same
+//!     collapse for a think / no-think token trained on the whole response's advantage).
+//!     Heuristic-to-RL stays the procedure: rollouts sample p_final with lambda annealed
+//!     1 -> 0, so the prior chooses the states and the earlier calls early on.
+//!
 //! Episode order: the episodes are shuffled once per epoch with an RNG from (seed, epoch);
 //! the g-th rollout of the j-th episode visit has rollout index `j G + g`. Nothing else is
 //! random, so a resumed run reproduces an uninterrupted one bit for bit. Fine-tuning the
@@ -31,7 +54,8 @@ use serde::{Deserialize, Serialize};
 use crate::adamw::{AdamW, AdamWParams};
 use crate::agent::{Agent, Rollout};
 use crate::checkpoint::{check_same_config, load_checkpoint, save_checkpoint};
-use crate::config::TrainConfig;
+use crate::agent::{Script, Scripts};
+use crate::config::{BranchLoss, Credit, Selection, TrainConfig};
 use crate::env::EnvSource;
 use crate::error::{CoreError, Result};
 use crate::history::EntropyHistory;
@@ -69,6 +93,30 @@ pub struct IterationLog {
     pub decisions: usize,
     /// Wall time of the iteration, milliseconds.
     pub wall_ms: f64,
+    /// Branched decisions of the iteration (branch credit; 0 otherwise).
+    #[serde(default)]
+    pub branches: usize,
+    /// Mean return gain of reasoning at the branched decisions, metres.
+    #[serde(default)]
+    pub branch_gain_mean: f64,
+    /// Share of branched decisions where reasoning returned more.
+    #[serde(default)]
+    pub branch_gain_positive: f64,
+    /// Mean pi_sel reasoning mass at the branched decisions before the step.
+    #[serde(default)]
+    pub branch_pi_reason: f64,
+}
+
+/// Rollout indices of replays start here (ordinary rollouts count up from 0).
+const REPLAY_BASE: u64 = 1 << 62;
+
+/// The branch credit of one iteration: the decisions branched and the two replays' returns.
+#[derive(Debug, Default)]
+struct Branches {
+    /// (rollout position in the iteration, decision index k, reasoning output at k).
+    at: Vec<(usize, usize, usize)>,
+    /// `R(reason at k) - R(none at k)` per branch.
+    gains: Vec<f64>,
 }
 
 /// How a call to [`train`] runs.
@@ -133,6 +181,21 @@ pub fn training_agent<'a>(
         cfg: cfg.agent,
         success_distance: cfg.reward.success_distance,
         seed: cfg.seed,
+        scripts: None,
+    }
+}
+
+/// The UAR block's sizes for `cfg` on a model with `feature_dims`.
+pub fn uar_dims(
+    cfg: &TrainConfig,
+    modes: &ModeSet,
+    feature_dims: crate::model::FeatureDims,
+) -> UarDims {
+    UarDims {
+        history: EntropyHistory::feature_len(&cfg.agent.history, modes.num_outputs()),
+        obs: feature_dims.obs,
+        instr: feature_dims.instr,
+        outputs: modes.num_outputs(),
     }
 }
 
@@ -156,12 +219,7 @@ pub fn train_with(
         return Err(CoreError::config("train.episodes", "no training episodes"));
     }
     let modes = ModeSet::from_kind(&cfg.modes)?;
-    let dims = UarDims {
-        history: EntropyHistory::feature_len(modes.num_outputs()),
-        obs: feature_dims.obs,
-        instr: feature_dims.instr,
-        outputs: modes.num_outputs(),
-    };
+    let dims = uar_dims(cfg, &modes, feature_dims);
     let adam = AdamWParams {
         lr: cfg.lr,
         beta1: cfg.adam_beta1,
@@ -184,6 +242,7 @@ pub fn train_with(
         }
         None => {
             let uar = UarBlock::new(dims, cfg.uar.init_std, cfg.seed)?;
+            uar.add_reason_bias(cfg.uar.reason_bias)?;
             let opt = make_opt(&uar)?;
             (uar, opt, 0)
         }
@@ -226,68 +285,27 @@ pub fn train_with(
             ));
         }
 
-        // ==== RETURNS (Eq. 10-12) and GROUP ADVANTAGES, one group per episode ====
         let mut batch_returns = Vec::with_capacity(rollouts.len());
-        let mut batch_advantages = Vec::with_capacity(rollouts.len());
-        for chunk in rollouts.chunks(group) {
-            let outcomes: Vec<_> = chunk.iter().map(|r| r.outcome.clone()).collect();
-            let returns = group_returns(&outcomes, &cfg.reward);
-            batch_advantages.extend(group_advantages(&returns, cfg.reward.advantage_eps));
-            batch_returns.extend(returns);
-        }
-
-        // ==== LOSS: pg_loss = -(1/#rollouts) sum_g A_g sum_t ln p_final(m_t) ====
-        let mut b_inputs = Vec::new();
-        let (mut b_onehot, mut b_prior, mut b_lambda, mut b_weight) =
-            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let n_out = dims.outputs;
-        for (r, adv) in rollouts.iter().zip(&batch_advantages) {
-            for s in &r.samples {
-                b_inputs.push(UarInput {
-                    history: &s.history,
-                    obs: &s.obs,
-                    instr: &s.instr,
-                });
-                b_onehot.extend((0..n_out).map(|k| if k == s.index { 1f32 } else { 0.0 }));
-                b_prior.push(s.prior[s.index] as f32);
-                b_lambda.push(s.lambda as f32);
-                b_weight.push((adv / rollouts.len() as f64) as f32);
+        let mut branches = Branches::default();
+        let mut branch_pi_reason = 0.0;
+        let (pg_loss_value, n) = match cfg.credit {
+            Credit::Group => group_step(cfg, &uar, &mut opt, &rollouts, &mut batch_returns)?,
+            Credit::Branch => {
+                for chunk in rollouts.chunks(group) {
+                    let outcomes: Vec<_> = chunk.iter().map(|r| r.outcome.clone()).collect();
+                    batch_returns.extend(group_returns(&outcomes, &cfg.reward));
+                }
+                // ==== BRANCH (2'): replay sampled decisions both ways ====
+                branches = branch_rollouts(cfg, &modes, &uar, lambda, iteration, &jobs, &rollouts, &mut rollout)?;
+                // ==== ADVANTAGES and LOSS (3'-4'), STEP ====
+                let (loss, pi_reason) = branch_step(cfg, &uar, &mut opt, &rollouts, &branches)?;
+                branch_pi_reason = pi_reason;
+                (loss, branches.gains.len())
             }
-        }
-        let n = b_inputs.len();
-        let pg_loss_value;
-        if n > 0 {
-            let dev = Device::Cpu;
-            let pi_sel = uar.pi_sel(&uar.batch(&b_inputs)?)?; // [n, |M|+1]
-            let onehot = Tensor::from_vec(b_onehot, (n, n_out), &dev)?;
-            let pi_chosen = (&pi_sel * onehot)?.sum(1)?; // [n]
-            let lam = Tensor::from_vec(b_lambda, n, &dev)?;
-            let prior_part = (Tensor::from_vec(b_prior, n, &dev)? * &lam)?;
-            let learned_part = (pi_chosen * lam.affine(-1.0, 1.0)?)?;
-            let log_p_final = (prior_part + learned_part)?.maximum(1e-12f32)?.log()?;
-            let weight = Tensor::from_vec(b_weight, n, &dev)?;
-            let pg_loss = (log_p_final * weight)?.sum_all()?.neg()?;
-            pg_loss_value = pg_loss.to_scalar::<f32>()? as f64;
-            let loss = if cfg.entropy_coef > 0.0 {
-                // Normalised like pg_loss: summed over decisions, averaged over rollouts.
-                let h = ((&pi_sel * pi_sel.maximum(1e-12f32)?.log()?)?
-                    .sum_all()?
-                    .neg()?
-                    / rollouts.len() as f64)?;
-                (pg_loss - (h * cfg.entropy_coef)?)?
-            } else {
-                pg_loss
-            };
-
-            // ==== STEP: AdamW on W1, W2, W3, b ====
-            opt.step(Some(&loss.backward()?))?;
-        } else {
-            pg_loss_value = 0.0;
-            opt.step(None)?;
-        }
+        };
 
         // ==== LOG: same keys every iteration ====
-        let log = iteration_log(
+        let mut log = iteration_log(
             iteration,
             lambda,
             &rollouts,
@@ -297,6 +315,13 @@ pub fn train_with(
             n,
             t0,
         );
+        if !branches.gains.is_empty() {
+            let k = branches.gains.len() as f64;
+            log.branches = branches.gains.len();
+            log.branch_gain_mean = branches.gains.iter().sum::<f64>() / k;
+            log.branch_gain_positive = branches.gains.iter().filter(|g| **g > 0.0).count() as f64 / k;
+            log.branch_pi_reason = branch_pi_reason;
+        }
         if let Some(dir) = opts.run_dir {
             append_log(&dir.join(TRAIN_LOG_FILE), &log)?;
         }
@@ -316,6 +341,231 @@ pub fn train_with(
         iterations_done: end.max(start),
         logs,
     })
+}
+
+/// Steps 2-5 of the paper's procedure: group returns and advantages, the loss over every
+/// sampled decision, the AdamW step. Returns the loss and the decisions in it.
+fn group_step(
+    cfg: &TrainConfig,
+    uar: &UarBlock,
+    opt: &mut AdamW,
+    rollouts: &[Rollout],
+    batch_returns: &mut Vec<f64>,
+) -> Result<(f64, usize)> {
+    // ==== RETURNS (Eq. 10-12) and GROUP ADVANTAGES, one group per episode ====
+    let mut batch_advantages = Vec::with_capacity(rollouts.len());
+    for chunk in rollouts.chunks(cfg.group_size) {
+        let outcomes: Vec<_> = chunk.iter().map(|r| r.outcome.clone()).collect();
+        let returns = group_returns(&outcomes, &cfg.reward);
+        batch_advantages.extend(group_advantages(&returns, cfg.reward.advantage_eps));
+        batch_returns.extend(returns);
+    }
+
+    // ==== LOSS: pg_loss = -(1/#rollouts) sum_g A_g sum_t ln p_final(m_t) ====
+    let mut b_inputs = Vec::new();
+    let (mut b_onehot, mut b_prior, mut b_lambda, mut b_weight) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let n_out = uar.dims().outputs;
+    for (r, adv) in rollouts.iter().zip(&batch_advantages) {
+        for s in &r.samples {
+            b_inputs.push(UarInput {
+                history: &s.history,
+                obs: &s.obs,
+                instr: &s.instr,
+            });
+            b_onehot.extend((0..n_out).map(|k| if k == s.index { 1f32 } else { 0.0 }));
+            b_prior.push(s.prior[s.index] as f32);
+            b_lambda.push(s.lambda as f32);
+            b_weight.push((adv / rollouts.len() as f64) as f32);
+        }
+    }
+    let n = b_inputs.len();
+    if n == 0 {
+        opt.step(None)?;
+        return Ok((0.0, 0));
+    }
+    let dev = Device::Cpu;
+    let pi_sel = uar.pi_sel(&uar.batch(&b_inputs)?)?; // [n, |M|+1]
+    let onehot = Tensor::from_vec(b_onehot, (n, n_out), &dev)?;
+    let pi_chosen = (&pi_sel * onehot)?.sum(1)?; // [n]
+    let lam = Tensor::from_vec(b_lambda, n, &dev)?;
+    let prior_part = (Tensor::from_vec(b_prior, n, &dev)? * &lam)?;
+    let learned_part = (pi_chosen * lam.affine(-1.0, 1.0)?)?;
+    let log_p_final = (prior_part + learned_part)?.maximum(1e-12f32)?.log()?;
+    let weight = Tensor::from_vec(b_weight, n, &dev)?;
+    let pg_loss = (log_p_final * weight)?.sum_all()?.neg()?;
+    let pg_loss_value = pg_loss.to_scalar::<f32>()? as f64;
+    let loss = with_entropy_bonus(cfg, pg_loss, &pi_sel, rollouts.len())?;
+
+    // ==== STEP: AdamW on W1, W2, W3, b ====
+    opt.step(Some(&loss.backward()?))?;
+    Ok((pg_loss_value, n))
+}
+
+/// `loss - entropy_coef (1/norm) sum H(pi_sel)` (normalised like the policy-gradient term).
+fn with_entropy_bonus(cfg: &TrainConfig, loss: Tensor, pi_sel: &Tensor, norm: usize) -> Result<Tensor> {
+    if cfg.entropy_coef <= 0.0 {
+        return Ok(loss);
+    }
+    let h = ((pi_sel * pi_sel.maximum(1e-12f32)?.log()?)?
+        .sum_all()?
+        .neg()?
+        / norm.max(1) as f64)?;
+    Ok((loss - (h * cfg.entropy_coef)?)?)
+}
+
+/// Step 2' of the branch credit: draws the decisions to branch from every rollout and
+/// replays each both ways (see the module doc). Replays run through `rollout` like the
+/// iteration's own rollouts, with an agent whose [`Scripts`] force their prefixes.
+#[allow(clippy::too_many_arguments)]
+fn branch_rollouts(
+    cfg: &TrainConfig,
+    modes: &ModeSet,
+    uar: &UarBlock,
+    lambda: f64,
+    iteration: usize,
+    jobs: &[(usize, u64)],
+    rollouts: &[Rollout],
+    rollout: &mut impl FnMut(&Agent<'_>, &[(usize, u64)]) -> Result<Vec<Rollout>>,
+) -> Result<Branches> {
+    let mut scripts = Scripts::new();
+    let mut replay_jobs = Vec::new();
+    let mut branches = Branches::default();
+    let mut next = REPLAY_BASE;
+    for (pos, (r, &(episode, index))) in rollouts.iter().zip(jobs).enumerate() {
+        let n = r.decisions.len();
+        if n == 0 {
+            continue;
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+            cfg.seed ^ 0x6272_616e_6368_0000 ^ index.wrapping_mul(0x9e37_79b9_7f4a_7c15)
+                ^ (iteration as u64).rotate_left(32),
+        );
+        let mut ks = rand::seq::index::sample(&mut rng, n, cfg.branch.decisions_per_rollout.min(n))
+            .into_vec();
+        ks.sort_unstable();
+        for k in ks {
+            let prefix: Vec<usize> = r.decisions[..k].iter().map(|d| d.index).collect();
+            let mode = reasoning_output(r.decisions[k].p_final.as_deref(), modes.num_outputs());
+            for arm in [0, mode] {
+                let mut forced = prefix.clone();
+                forced.push(arm);
+                scripts.insert(next, Script { seed_of: index, forced });
+                replay_jobs.push((episode, next));
+                next += 1;
+            }
+            branches.at.push((pos, k, mode));
+        }
+    }
+    if replay_jobs.is_empty() {
+        return Ok(branches);
+    }
+    let mut trigger = Trigger::training(cfg.trigger, lambda);
+    trigger.selection = Selection::Argmax;
+    let agent = Agent {
+        trigger,
+        scripts: Some(&scripts),
+        ..training_agent(cfg, modes, uar, lambda)
+    };
+    let replays = rollout(&agent, &replay_jobs)?;
+    if replays.len() != replay_jobs.len() {
+        return Err(CoreError::config(
+            "train.rollouts",
+            format!("{} replays came back for {} jobs", replays.len(), replay_jobs.len()),
+        ));
+    }
+    for pair in replays.chunks(2) {
+        let outcomes = [pair[0].outcome.clone(), pair[1].outcome.clone()];
+        let returns = group_returns(&outcomes, &cfg.reward);
+        branches.gains.push(returns[1] - returns[0]);
+    }
+    Ok(branches)
+}
+
+/// The reasoning output a branch takes: the most probable mode of p_final (the only mode
+/// with one enabled).
+fn reasoning_output(p_final: Option<&[f64]>, num_outputs: usize) -> usize {
+    match p_final {
+        Some(p) if p.len() == num_outputs && num_outputs > 2 => {
+            let mut best = 1;
+            for k in 2..num_outputs {
+                if p[k] > p[best] {
+                    best = k;
+                }
+            }
+            best
+        }
+        _ => 1,
+    }
+}
+
+/// Steps 3'-4' and the AdamW step of the branch credit; returns the loss and the mean
+/// pi_sel reasoning mass at the branched states before the step.
+fn branch_step(
+    cfg: &TrainConfig,
+    uar: &UarBlock,
+    opt: &mut AdamW,
+    rollouts: &[Rollout],
+    branches: &Branches,
+) -> Result<(f64, f64)> {
+    let n = branches.gains.len();
+    if n == 0 {
+        opt.step(None)?;
+        return Ok((0.0, 0.0));
+    }
+    let rms = (branches.gains.iter().map(|g| g * g).sum::<f64>() / n as f64).sqrt();
+    let n_out = uar.dims().outputs;
+    let mut inputs = Vec::with_capacity(n);
+    let mut select = Vec::with_capacity(n * n_out); // +1 at the mode, -1 at "none"
+    let mut targets = Vec::with_capacity(n);
+    for (&(pos, k, mode), gain) in branches.at.iter().zip(&branches.gains) {
+        let s = rollouts[pos].samples.get(k).ok_or_else(|| {
+            CoreError::config(
+                "train.branch",
+                format!("rollout {pos} has no training sample at decision {k}"),
+            )
+        })?;
+        inputs.push(UarInput {
+            history: &s.history,
+            obs: &s.obs,
+            instr: &s.instr,
+        });
+        // In metres for the regression (the margin is then the value of reasoning there);
+        // in units of the iteration's rms for the policy gradient (a step size).
+        targets.push(match cfg.branch.loss {
+            BranchLoss::Regression => (gain * cfg.branch.logits_per_metre) as f32,
+            BranchLoss::PolicyGradient if rms > 0.0 => (gain / rms) as f32,
+            BranchLoss::PolicyGradient => 0.0,
+        });
+        select.extend((0..n_out).map(|j| match j {
+            0 => -1f32,
+            j if j == mode => 1.0,
+            _ => 0.0,
+        }));
+    }
+    let dev = Device::Cpu;
+    let logits = uar.forward(&uar.batch(&inputs)?)?; // [n, |M|+1]
+    let pi_sel = candle_nn::ops::softmax(&logits, 1)?;
+    let reason_mass =
+        pi_sel.narrow(1, 1, n_out - 1)?.sum_all()?.to_scalar::<f32>()? as f64 / n as f64;
+    let select = Tensor::from_vec(select, (n, n_out), &dev)?;
+    let targets = Tensor::from_vec(targets, n, &dev)?;
+    let pg_loss = match cfg.branch.loss {
+        // -(1/n) sum A (pi_sel(m) - pi_sel(none))
+        BranchLoss::PolicyGradient => {
+            let diff = (&pi_sel * &select)?.sum(1)?;
+            ((diff * &targets)?.sum_all()? / n as f64)?.neg()?
+        }
+        // (1/n) sum (p_mode(m) - p_mode(none) - A)^2
+        BranchLoss::Regression => {
+            let margin = (&logits * &select)?.sum(1)?;
+            ((margin - &targets)?.sqr()?.sum_all()? / n as f64)?
+        }
+    };
+    let pg_loss_value = pg_loss.to_scalar::<f32>()? as f64;
+    let loss = with_entropy_bonus(cfg, pg_loss, &pi_sel, n)?;
+    opt.step(Some(&loss.backward()?))?;
+    Ok((pg_loss_value, reason_mass))
 }
 
 /// The episode of the `visit`-th episode slot: epoch-wise shuffles from (seed, epoch).
@@ -373,6 +623,10 @@ fn iteration_log(
         pg_loss,
         decisions,
         wall_ms: t0.elapsed().as_secs_f64() * 1e3,
+        branches: 0,
+        branch_gain_mean: 0.0,
+        branch_gain_positive: 0.0,
+        branch_pi_reason: 0.0,
     }
 }
 

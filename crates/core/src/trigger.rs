@@ -46,6 +46,11 @@ pub struct Trigger {
     pub lambda: f64,
     /// How p_final becomes an index.
     pub selection: Selection,
+    /// An operating point at a calls budget (not the paper's argmax): reason exactly when
+    /// p_final's reasoning mass `1 - p_final(none)` reaches this threshold, in the most
+    /// probable mode; `None` selects by `selection`. A threshold chosen on a calibration
+    /// split so that the trigger reasons b times per episode is the block at budget b.
+    pub threshold: Option<f64>,
 }
 
 impl Trigger {
@@ -70,6 +75,7 @@ impl Trigger {
             random_rate: cfg.random_rate,
             lambda,
             selection: cfg.selection,
+            threshold: None,
         })
     }
 
@@ -81,7 +87,13 @@ impl Trigger {
             random_rate: 0.0,
             lambda,
             selection: Selection::Sample,
+            threshold: None,
         }
+    }
+
+    /// This trigger at a budget threshold on the reasoning mass (see [`Trigger::threshold`]).
+    pub fn with_threshold(self, threshold: Option<f64>) -> Self {
+        Trigger { threshold, ..self }
     }
 
     /// lambda of the lambda-based kinds, `None` for heuristics.
@@ -148,7 +160,10 @@ impl Trigger {
                     })?;
                     fuse(&p_prior, pi, lambda)
                 };
-                let index = select(&p_final, self.selection, rng);
+                let index = match self.threshold {
+                    Some(t) => threshold_index(&p_final, t),
+                    None => select(&p_final, self.selection, rng),
+                };
                 Ok(Decision {
                     index,
                     p_final: Some(p_final),
@@ -157,6 +172,22 @@ impl Trigger {
             }
         }
     }
+}
+
+/// The output at threshold `t` on the reasoning mass: the most probable mode (ties to the
+/// lowest) when `1 - p[0] >= t`, else 0.
+pub fn threshold_index(p: &[f64], t: f64) -> usize {
+    let mass: f64 = p.iter().skip(1).sum();
+    if p.len() < 2 || mass < t {
+        return 0;
+    }
+    let mut best = 1;
+    for k in 2..p.len() {
+        if p[k] > p[best] {
+            best = k;
+        }
+    }
+    best
 }
 
 #[cfg(test)]

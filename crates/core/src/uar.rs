@@ -108,6 +108,20 @@ impl UarBlock {
         })
     }
 
+    /// Adds `bias` to the bias of every reasoning output (all but output 0, "none").
+    pub fn add_reason_bias(&self, bias: f64) -> Result<()> {
+        if bias == 0.0 {
+            return Ok(());
+        }
+        let mut b = self.b.as_tensor().to_vec1::<f32>()?;
+        for x in b.iter_mut().skip(1) {
+            *x += bias as f32;
+        }
+        self.b
+            .set(&Tensor::from_vec(b, self.dims.outputs, &Device::Cpu)?)?;
+        Ok(())
+    }
+
     /// The block's sizes.
     pub fn dims(&self) -> UarDims {
         self.dims

@@ -91,6 +91,7 @@ fn agent(modes: &ModeSet, kind: TriggerKind) -> Agent<'_> {
         cfg: AgentConfig::default(),
         success_distance: 0.5,
         seed: 9,
+        scripts: None,
     }
 }
 

@@ -69,6 +69,7 @@ fn run(
         cfg: cfg.agent,
         success_distance: cfg.reward.success_distance,
         seed: 1234,
+        scripts: None,
     };
     let mut envs = Vec::new();
     for i in 0..episodes.len() {

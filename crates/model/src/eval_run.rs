@@ -78,6 +78,59 @@ pub struct LearnedPolicy {
     pub prior: PriorConfig,
     /// lambda of `AdaNav`.
     pub lambda: f64,
+    /// The history features the block was trained with (the training run's
+    /// `agent.history`; the default for the prior alone).
+    pub history: adanav::HistoryConfig,
+    /// A budget operating point: reason when p_final's reasoning mass reaches it
+    /// ([`adanav::Trigger::threshold`]); `None` is the paper's argmax.
+    pub threshold: Option<f64>,
+}
+
+impl LearnedPolicy {
+    /// The trained policy of an `adanav train` run directory as a trigger of `kind`, with
+    /// the modes it was trained with: its block, prior, history features and lambda where
+    /// training stopped (0 at the end of an annealed run). The one loader of a trained run
+    /// (CLI, study, Python).
+    pub fn from_run(
+        dir: &Path,
+        kind: TriggerKind,
+    ) -> Result<(LearnedPolicy, ModeSetKind), EvalRunError> {
+        let meta = adanav::checkpoint::load_meta(dir)?.ok_or_else(|| {
+            file_err(
+                &dir.join(adanav::checkpoint::CHECKPOINT_FILE),
+                "missing: this is not a training run (train one with adanav train --out)",
+            )
+        })?;
+        let uar = UarBlock::load(&dir.join(&meta.uar_file), meta.dims)?;
+        let lambda = adanav::schedule::lambda_at(
+            &meta.config.schedule,
+            meta.iterations_done,
+            meta.config.iterations,
+        );
+        Ok((
+            LearnedPolicy {
+                kind,
+                uar: Some(uar),
+                prior: meta.config.prior,
+                lambda,
+                history: meta.config.agent.history,
+                threshold: None,
+            },
+            meta.config.modes,
+        ))
+    }
+
+    /// The prior alone ("w/o RL") with a calibrated `prior`.
+    pub fn prior_only(prior: PriorConfig) -> LearnedPolicy {
+        LearnedPolicy {
+            kind: TriggerKind::PriorOnly,
+            uar: None,
+            prior,
+            lambda: 1.0,
+            history: adanav::HistoryConfig::default(),
+            threshold: None,
+        }
+    }
 }
 
 /// Settings of an evaluation run.
@@ -132,12 +185,20 @@ pub fn run_identity(opts: &EvalOptions) -> Result<serde_json::Value, EvalRunErro
                         .map_err(|e| file_err(&opts.out, format!("UAR digest: {e}")))?,
                 ),
             };
-            serde_json::json!({
+            let mut v = serde_json::json!({
                 "kind": format!("{:?}", p.kind),
                 "lambda": p.lambda,
                 "prior": format!("{:?}", p.prior),
                 "uar": uar,
-            })
+            });
+            // Written only when not the defaults, so that earlier runs' identities stand.
+            if let Some(t) = p.threshold {
+                v["threshold"] = serde_json::json!(t);
+            }
+            if p.history != adanav::HistoryConfig::default() {
+                v["history"] = serde_json::json!(format!("{:?}", p.history));
+            }
+            v
         }
     };
     // The file's content, not its spelling: a resumed run may name it by another path.
@@ -544,7 +605,10 @@ pub fn build_trigger(
         ..TriggerConfig::default()
     };
     let (cfg, lambda, uar, prior) = match policy {
-        Some(p) => (heuristic(p.kind, 1), p.lambda, p.uar.clone(), p.prior),
+        Some(p) => {
+            let t = Trigger::from_config(&heuristic(p.kind, 1), p.lambda)?;
+            return Ok((t.with_threshold(p.threshold), p.uar.clone(), p.prior));
+        }
         None => {
             let cfg = match reasoning {
                 Reasoning::None => heuristic(TriggerKind::None, 1),
@@ -602,6 +666,10 @@ impl AgentParts {
             cfg: AgentConfig {
                 max_steps: spec.sim.agent.max_steps as u32,
                 parse_fallback: spec.parse_fallback,
+                history: spec
+                    .policy
+                    .as_ref()
+                    .map_or_else(adanav::HistoryConfig::default, |p| p.history),
                 ..AgentConfig::default()
             },
             success_distance: spec.sim.agent.success_distance,
@@ -619,6 +687,7 @@ impl AgentParts {
             cfg: self.cfg,
             success_distance: self.success_distance,
             seed: self.seed,
+            scripts: None,
         }
     }
 }

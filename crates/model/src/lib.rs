@@ -6,11 +6,13 @@
 //! - [`parse`]: NaVILA and NaVid action-text parsers;
 //! - [`features`]: the light local encoder of the UAR inputs o_t and I;
 //! - [`sim_env`]: the simulator as an [`adanav::NavEnv`] / [`adanav::EnvSource`];
+//! - [`budget`]: a scoring trigger's threshold at a calls budget (operating points);
 //! - [`eval_run`]: the evaluation run behind `adanav eval` (records.jsonl, resume, scoring);
 //! - [`oracle_reasoning`]: the diagnostic that reasons with the oracle's texts instead of
 //!   the model's own (the ceiling of what reasoning can carry).
 #![deny(missing_docs)]
 
+pub mod budget;
 pub mod digest;
 pub mod embedded;
 pub mod error;

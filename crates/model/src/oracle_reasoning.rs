@@ -14,11 +14,21 @@
 //! into the slot's memory ([`EmbeddedModel::insert_reasoning`]), where a generated text
 //! would go. Reasoning "tokens" are then the oracle text's length (nothing is decoded).
 //!
+//! The dial ([`ReasoningText::Oracle`] with `corrupt` q, written `oracle:q`): each call's
+//! text is the model's own generation with probability q instead of the oracle's, drawn
+//! from the slot's rollout seed, so q moves the reasoner's value from the oracle's (q = 0)
+//! to the model's (q = 1) with everything else fixed.
+//!
 //! One difference from pretraining: progress along the reference path
 //! ([`progress_index`]) advances at every env step here, at every decision there; both are
 //! monotone with the same 3-point window.
 
+use std::fmt;
+use std::str::FromStr;
 use std::sync::Arc;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 use adanav::{
     ActOutput, ActRequest, EnvSource, EpisodeStart, FeatureDims, NavEnv, NavModel, ReasonOutput,
@@ -34,6 +44,67 @@ use crate::embedded::oracle::{
 use crate::embedded::trajectory::{desired_heading, TrajectoryConfig};
 use crate::embedded::EmbeddedModel;
 use crate::sim_env::{RgbFrame, SimEnv, SimEnvConfig, SimEnvSource};
+
+/// Whose reasoning text enters the context: `model` (generated, the default), `oracle`
+/// (privileged ground truth) or `oracle:q` (the oracle's, replaced by the model's own with
+/// probability q per call).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum ReasoningText {
+    /// The model's own generated text.
+    #[default]
+    Model,
+    /// The oracle's text, each call's replaced by the model's own with probability
+    /// `corrupt`.
+    Oracle {
+        /// Probability in [0, 1] that a call's text is the model's own.
+        corrupt: f64,
+    },
+}
+
+impl ReasoningText {
+    /// Whether the oracle (privileged ground truth) writes any text.
+    pub fn is_oracle(&self) -> bool {
+        matches!(self, ReasoningText::Oracle { .. })
+    }
+}
+
+impl FromStr for ReasoningText {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || {
+            format!(
+                "`{s}`: use model, oracle or oracle:Q (Q in [0, 1], the probability that a call's \
+                 text is the model's own)"
+            )
+        };
+        match s {
+            "model" => Ok(ReasoningText::Model),
+            "oracle" => Ok(ReasoningText::Oracle { corrupt: 0.0 }),
+            other => {
+                let q: f64 = other
+                    .strip_prefix("oracle:")
+                    .ok_or_else(bad)?
+                    .parse()
+                    .map_err(|_| bad())?;
+                if !(0.0..=1.0).contains(&q) {
+                    return Err(bad());
+                }
+                Ok(ReasoningText::Oracle { corrupt: q })
+            }
+        }
+    }
+}
+
+impl fmt::Display for ReasoningText {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ReasoningText::Model => write!(f, "model"),
+            ReasoningText::Oracle { corrupt } if *corrupt == 0.0 => write!(f, "oracle"),
+            ReasoningText::Oracle { corrupt } => write!(f, "oracle:{corrupt}"),
+        }
+    }
+}
 
 /// The ground truth of one episode that the oracle reads, shared by its observations.
 #[derive(Debug)]
@@ -189,6 +260,13 @@ impl OracleEnvSource {
             inner: SimEnvSource::new(episodes, cfg)?,
         })
     }
+
+    /// Envs over an episodes file (see [`SimEnvSource::from_file`]).
+    pub fn from_file(path: &std::path::Path, cfg: SimEnvConfig) -> adanav::Result<OracleEnvSource> {
+        Ok(OracleEnvSource {
+            inner: SimEnvSource::from_file(path, cfg)?,
+        })
+    }
 }
 
 impl EnvSource for OracleEnvSource {
@@ -209,15 +287,32 @@ pub struct OracleReasoner {
     model: EmbeddedModel,
     /// Per slot: where the slot's newest observation was taken.
     latest: Vec<Option<OracleAt>>,
+    /// Probability that a call's text is the model's own.
+    corrupt: f64,
+    /// Per slot: the stream that draws which calls are the model's own.
+    coins: Vec<ChaCha8Rng>,
 }
 
 impl OracleReasoner {
-    /// Wraps `model`.
+    /// Wraps `model`: every call's text is the oracle's.
     pub fn new(model: EmbeddedModel) -> OracleReasoner {
+        OracleReasoner::with_corruption(model, 0.0)
+    }
+
+    /// Wraps `model`: each call's text is the model's own with probability `corrupt`
+    /// (clamped to [0, 1]), else the oracle's.
+    pub fn with_corruption(model: EmbeddedModel, corrupt: f64) -> OracleReasoner {
         OracleReasoner {
             model,
             latest: Vec::new(),
+            corrupt: corrupt.clamp(0.0, 1.0),
+            coins: Vec::new(),
         }
+    }
+
+    /// The wrapped model.
+    pub fn inner(&self) -> &EmbeddedModel {
+        &self.model
     }
 
     fn keep(&mut self, slot: usize, at: &OracleAt) {
@@ -258,6 +353,13 @@ impl NavModel for OracleReasoner {
             self.latest.resize(slot + 1, None);
         }
         self.latest[slot] = None;
+        // Its own stream, apart from the model's sampling seed.
+        let coin = ChaCha8Rng::seed_from_u64(episode.seed ^ 0x6f72_6163_6c65_7131);
+        if self.coins.len() <= slot {
+            self.coins
+                .resize_with(slot + 1, || ChaCha8Rng::seed_from_u64(0));
+        }
+        self.coins[slot] = coin;
         Ok(())
     }
 
@@ -267,9 +369,36 @@ impl NavModel for OracleReasoner {
     }
 
     fn reason(&mut self, requests: &[ReasonRequest]) -> adanav::Result<Vec<ReasonOutput>> {
-        requests
+        // Which calls get the model's own text: one draw per call from the slot's stream
+        // (always drawn, so the streams do not depend on q).
+        let own: Vec<bool> = requests
             .iter()
             .map(|r| {
+                let u: f64 = self.coins.get_mut(r.slot).map_or(1.0, |c| c.random());
+                u < self.corrupt
+            })
+            .collect();
+        let own_requests: Vec<ReasonRequest> = requests
+            .iter()
+            .zip(&own)
+            .filter(|(_, o)| **o)
+            .map(|(r, _)| *r)
+            .collect();
+        let mut generated = if own_requests.is_empty() {
+            Vec::new()
+        } else {
+            self.model.reason(&own_requests)?
+        }
+        .into_iter();
+        requests
+            .iter()
+            .zip(own)
+            .map(|(r, own)| {
+                if own {
+                    return generated.next().ok_or_else(|| {
+                        adanav::CoreError::config("reason", "the model returned too few texts")
+                    });
+                }
                 let t0 = std::time::Instant::now();
                 let at = self
                     .latest

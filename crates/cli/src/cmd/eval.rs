@@ -10,16 +10,16 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context};
 use clap::ValueEnum;
 
-use adanav::checkpoint::load_meta;
-use adanav::schedule::lambda_at;
-use adanav::{Calibration, ModeSetKind, PriorConfig, TriggerKind, UarBlock};
+use adanav::{Calibration, ModeSetKind, PriorConfig, TriggerKind};
 use adanav_eval::ReasoningMode;
 use adanav_model::embedded::GenerationConfig;
 use adanav_model::eval_run::StepThroughput;
 use adanav_model::eval_run::{
     run_eval, run_eval_in, write_throughput, EvalOptions, LearnedPolicy, Reasoning, Throughput,
 };
-use adanav_model::oracle_reasoning::{OracleEnvSource, OracleReasoner};
+use adanav_model::budget::{calibrate_threshold, BudgetPoint};
+use adanav_model::oracle_reasoning::{OracleEnvSource, OracleReasoner, ReasoningText};
+use adanav_model::SimEnvSource;
 use adanav_model::{OpenAiModel, ParserConfig};
 
 use super::openai_args::{sim_config, OpenAiArgs};
@@ -93,11 +93,111 @@ pub struct Args {
     /// Continue a run: skip the episodes already in DIR/records.jsonl.
     #[arg(long)]
     pub resume: bool,
-    /// Whose reasoning text enters the context: the model's own (generated), or the
-    /// oracle's at that pose (privileged ground truth: a diagnostic of how much reasoning can
-    /// carry, not a result; embedded model only).
-    #[arg(long, value_enum, default_value = "model")]
-    pub reasoning_text: ReasoningTextArg,
+    /// Whose reasoning text enters the context: `model` (its own, generated), `oracle`
+    /// (the oracle's at that pose: privileged ground truth, a diagnostic of how much
+    /// reasoning can carry, not a result; embedded model only) or `oracle:Q` (each call's
+    /// text the model's own with probability Q, else the oracle's: a reasoner of known,
+    /// adjustable value).
+    #[arg(long, default_value = "model", value_parser = parse_reasoning_text)]
+    pub reasoning_text: ReasoningText,
+    /// A calls budget for a prior / learned / adanav trigger: its threshold (see
+    /// --threshold) is chosen on --budget-split so that it reasons B times per episode
+    /// there; the search is written to `<out>/budget.json` (embedded model only).
+    #[arg(long, value_name = "B", conflicts_with = "threshold")]
+    pub budget: Option<f64>,
+    /// Split the budget's threshold is chosen on (tune on val_seen, test on val_unseen).
+    #[arg(long, default_value = "val_seen")]
+    pub budget_split: String,
+    /// Episodes of --budget-split the threshold is chosen on (its first N).
+    #[arg(long, default_value_t = 200)]
+    pub budget_episodes: usize,
+}
+
+/// The file of a budget search in an output directory.
+pub const BUDGET_FILE: &str = "budget.json";
+
+/// Sets `opts.policy`'s threshold for `args.budget`: read from `<out>/budget.json` when
+/// resuming a run that has one, else searched on the budget split with `model` over
+/// envs from `make_source` and written there.
+fn apply_budget<M, S>(
+    model: &mut M,
+    opts: &mut EvalOptions,
+    args: &Args,
+    make_source: impl FnOnce(Vec<adanav_sim::Episode>, adanav_model::SimEnvConfig) -> adanav::Result<S>,
+) -> anyhow::Result<()>
+where
+    M: adanav::NavModel,
+    S: adanav::EnvSource,
+    S::Env: adanav::NavEnv<Obs = M::Obs>,
+{
+    let Some(budget) = args.budget else {
+        return Ok(());
+    };
+    let file = args.out.join(BUDGET_FILE);
+    let point: BudgetPoint = if args.resume && file.is_file() {
+        let text = std::fs::read_to_string(&file)
+            .with_context(|| format!("reading {}", file.display()))?;
+        let p: BudgetPoint = serde_json::from_str(&text)
+            .with_context(|| format!("parsing {} (delete it to search again)", file.display()))?;
+        if p.budget != budget {
+            bail!(
+                "{} holds the threshold of budget {}, not {budget}: resume with --budget {} or \
+                 choose another --out",
+                file.display(),
+                p.budget,
+                p.budget
+            );
+        }
+        p
+    } else {
+        let split = &args.budget_split;
+        let path = args
+            .data
+            .join("r2r")
+            .join(split)
+            .join(format!("{split}.json.gz"));
+        if !path.is_file() {
+            bail!(
+                "--budget-split {split}: {} does not exist (generate the dataset with adanav \
+                 generate --out {})",
+                path.display(),
+                args.data.display()
+            );
+        }
+        let mut episodes = adanav_sim::read_episodes(&path)
+            .with_context(|| format!("reading {}", path.display()))?
+            .episodes;
+        episodes.truncate(args.budget_episodes);
+        let n = episodes.len();
+        let source =
+            make_source(episodes, opts.sim).with_context(|| format!("loading {}", path.display()))?;
+        let spec = adanav_model::eval_run::AgentSpec {
+            reasoning: opts.reasoning,
+            modes: opts.modes.clone(),
+            policy: opts.policy.clone(),
+            sim: opts.sim,
+            parse_fallback: opts.parse_fallback,
+            seed: opts.seed,
+        };
+        eprintln!("choosing the threshold for {budget} calls/episode on {n} {split} episodes");
+        let p = calibrate_threshold(model, &spec, &source, budget, opts.batch, |l| {
+            eprintln!("{l}")
+        })
+        .with_context(|| format!("choosing the budget threshold on {}", path.display()))?;
+        std::fs::create_dir_all(&args.out)
+            .with_context(|| format!("creating {}", args.out.display()))?;
+        write_json(&file, &p)?;
+        p
+    };
+    eprintln!(
+        "budget {budget}: threshold {:.6} ({:.2} calls/episode on the calibration episodes)",
+        point.threshold, point.calls_per_episode
+    );
+    match opts.policy.as_mut() {
+        Some(p) => p.threshold = Some(point.threshold),
+        None => bail!("--budget needs --reasoning prior, learned or adanav"),
+    }
+    Ok(())
 }
 
 /// The trigger flags (`--reasoning` with `--uar` / `--calibration` / `--prior-units`),
@@ -119,6 +219,10 @@ pub struct TriggerFlags {
     /// is used as trained).
     #[arg(long, value_enum, default_value = "spread")]
     pub prior_units: PriorUnitsArg,
+    /// An operating point of a prior / learned / adanav trigger: reason when p_final's
+    /// reasoning mass reaches T (in (0, 1]) instead of at the argmax.
+    #[arg(long, value_name = "T")]
+    pub threshold: Option<f64>,
 }
 
 impl TriggerFlags {
@@ -127,13 +231,27 @@ impl TriggerFlags {
         &self,
         modes: ModeSetKind,
     ) -> anyhow::Result<(Reasoning, Option<LearnedPolicy>, ModeSetKind)> {
-        trigger_from_flags(
+        let (r, mut policy, modes) = trigger_from_flags(
             &self.reasoning,
             self.uar.as_deref(),
             self.calibration.as_deref(),
             modes,
             self.prior_units,
-        )
+        )?;
+        if let Some(t) = self.threshold {
+            if !(t > 0.0 && t <= 1.0) {
+                bail!("--threshold {t}: must lie in (0, 1] (a share of p_final's mass)");
+            }
+            match policy.as_mut() {
+                Some(p) => p.threshold = Some(t),
+                None => bail!(
+                    "--threshold needs a trigger that scores its decisions (--reasoning prior, \
+                     learned or adanav), not --reasoning {}",
+                    self.reasoning
+                ),
+            }
+        }
+        Ok((r, policy, modes))
     }
 
     /// `--calibration` must come from the model evaluated (when the file records its model).
@@ -156,13 +274,21 @@ pub enum PriorUnitsArg {
     Nats,
 }
 
-/// Source of the reasoning texts.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ReasoningTextArg {
-    /// Generated by the model.
-    Model,
-    /// The oracle's text (adanav_model::oracle_reasoning).
-    Oracle,
+/// `--reasoning-text`: model, oracle or oracle:Q.
+pub fn parse_reasoning_text(s: &str) -> Result<ReasoningText, String> {
+    s.parse()
+}
+
+/// The model id of a run whose texts come from `text` (the oracle's runs are marked, so
+/// their records never pass for the model's).
+pub fn text_model_id(model_id: serde_json::Value, text: ReasoningText) -> serde_json::Value {
+    match text {
+        ReasoningText::Model => model_id,
+        other => serde_json::json!({
+            "model": model_id,
+            "reasoning_text": other.to_string(),
+        }),
+    }
 }
 
 /// Run the subcommand.
@@ -216,18 +342,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             )
         };
         let summary = match args.reasoning_text {
-            ReasoningTextArg::Model => run_eval(&mut model, &opts, |line| eprintln!("{line}"))
-                .with_context(eval_context)?,
-            ReasoningTextArg::Oracle => {
+            ReasoningText::Model => {
+                apply_budget(&mut model, &mut opts, &args, SimEnvSource::new)?;
+                run_eval(&mut model, &opts, |line| eprintln!("{line}")).with_context(eval_context)?
+            }
+            ReasoningText::Oracle { corrupt } => {
                 eprintln!(
-                    "reasoning with the oracle's texts (privileged ground truth): a diagnostic \
-                     ceiling, not a result of the model"
+                    "reasoning with the oracle's texts (privileged ground truth{}): a \
+                     diagnostic ceiling, not a result of the model",
+                    if corrupt > 0.0 {
+                        format!(", each replaced by the model's own with probability {corrupt}")
+                    } else {
+                        String::new()
+                    }
                 );
-                opts.model_id = serde_json::json!({
-                    "model": opts.model_id,
-                    "reasoning_text": "oracle",
-                });
-                let mut oracle = OracleReasoner::new(model);
+                opts.model_id = text_model_id(opts.model_id, args.reasoning_text);
+                let mut oracle = OracleReasoner::with_corruption(model, corrupt);
+                apply_budget(&mut oracle, &mut opts, &args, OracleEnvSource::new)?;
                 run_eval_in(
                     &mut oracle,
                     &opts,
@@ -256,7 +387,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         return Ok(());
     }
     args.choice.check_served()?;
-    if args.reasoning_text == ReasoningTextArg::Oracle {
+    if args.budget.is_some() {
+        bail!("--budget needs --model embedded (pass --threshold for a served model)");
+    }
+    if args.reasoning_text.is_oracle() {
         bail!("--reasoning-text oracle needs --model embedded (it inserts texts into the embedded model's context)");
     }
     let cfg = args.openai.resolve()?;
@@ -372,31 +506,9 @@ fn learned_policy(
         _ => TriggerKind::AdaNav,
     };
     if let Some(dir) = uar {
-        let meta = load_meta(dir)
-            .with_context(|| format!("reading the training run {}", dir.display()))?
-            .with_context(|| {
-                format!(
-                    "{} holds no checkpoint.json: train with adanav train --out",
-                    dir.display()
-                )
-            })?;
-        let path = dir.join(&meta.uar_file);
-        let uar = UarBlock::load(&path, meta.dims)
-            .with_context(|| format!("loading the UAR block {}", path.display()))?;
-        // After training, AdaNav runs at the schedule's lambda where training stopped (0 at
-        // the end of an annealed run).
-        let lambda = lambda_at(
-            &meta.config.schedule,
-            meta.iterations_done,
-            meta.config.iterations,
-        );
-        let policy = LearnedPolicy {
-            kind,
-            uar: Some(uar),
-            prior: meta.config.prior,
-            lambda,
-        };
-        return Ok((policy, Some(meta.config.modes)));
+        let (policy, modes) = LearnedPolicy::from_run(dir, kind)
+            .with_context(|| format!("reading the training run {}", dir.display()))?;
+        return Ok((policy, Some(modes)));
     }
     match (kind, calibration) {
         (TriggerKind::PriorOnly, Some(p)) => {
@@ -413,15 +525,7 @@ fn learned_policy(
                     p.display()
                 )
             })?;
-            Ok((
-                LearnedPolicy {
-                    kind,
-                    uar: None,
-                    prior,
-                    lambda: 1.0,
-                },
-                None,
-            ))
+            Ok((LearnedPolicy::prior_only(prior), None))
         }
         _ => bail!(
             "--reasoning {} needs --uar <adanav train run directory>{}",

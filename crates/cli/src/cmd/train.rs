@@ -14,6 +14,7 @@ use anyhow::{bail, Context};
 use adanav::calibrate::CALIBRATION_FILE;
 use adanav::checkpoint::CHECKPOINT_FILE;
 use adanav::{train, Calibration, TrainConfig, TrainOptions};
+use adanav_model::oracle_reasoning::{OracleEnvSource, OracleReasoner, ReasoningText};
 use adanav_model::{OpenAiModel, SimEnvSource};
 
 use adanav_model::embedded::GenerationConfig;
@@ -63,6 +64,11 @@ pub struct Args {
     /// Continue the run in `--out` from its last checkpoint.
     #[arg(long)]
     pub resume: bool,
+    /// Whose reasoning text the rollouts reason with: `model` (its own), `oracle`
+    /// (privileged ground truth: a reasoner of known value, to test the trigger's learning)
+    /// or `oracle:Q` (the model's own with probability Q per call). Embedded model only.
+    #[arg(long, default_value = "model", value_parser = super::eval::parse_reasoning_text)]
+    pub reasoning_text: ReasoningText,
 }
 
 /// Run the subcommand.
@@ -130,13 +136,38 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 ..GenerationConfig::default()
             });
             keep_calibration(&model.identity().context("digesting the model's weights")?)?;
-            let source = SimEnvSource::from_file(&args.episodes, model.sim_config())
-                .with_context(|| format!("loading {}", args.episodes.display()))?;
-            train_loop(&mut model, &source, &cfg, &args)
+            let sim = model.sim_config();
+            let loading = || format!("loading {}", args.episodes.display());
+            match args.reasoning_text {
+                ReasoningText::Model => {
+                    let source = SimEnvSource::from_file(&args.episodes, sim).with_context(loading)?;
+                    train_loop(&mut model, &source, &cfg, &args)
+                }
+                ReasoningText::Oracle { corrupt } => {
+                    eprintln!(
+                        "training with {} reasoning texts (privileged ground truth)",
+                        args.reasoning_text
+                    );
+                    // Recorded beside the block: its rollouts did not reason with the model's
+                    // own texts.
+                    std::fs::write(
+                        args.out.join("reasoning_text.txt"),
+                        format!("{}\n", args.reasoning_text),
+                    )
+                    .with_context(|| format!("writing into {}", args.out.display()))?;
+                    let source =
+                        OracleEnvSource::from_file(&args.episodes, sim).with_context(loading)?;
+                    let mut oracle = OracleReasoner::with_corruption(model, corrupt);
+                    train_loop(&mut oracle, &source, &cfg, &args)
+                }
+            }
         }
         ModelArg::Openai => {
             if args.checkpoint.is_some() {
                 bail!("--checkpoint needs --model embedded (the OpenAI backend's model is the server's)");
+            }
+            if args.reasoning_text.is_oracle() {
+                bail!("--reasoning-text oracle needs --model embedded (it inserts texts into the embedded model's context)");
             }
             let ocfg = args.openai.resolve()?;
             keep_calibration(&ocfg.identity())?;
@@ -150,12 +181,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 }
 
 /// Runs the trainer one iteration per call, with a progress bar.
-fn train_loop<M: adanav::NavModel<Obs = adanav_model::RgbFrame>>(
-    model: &mut M,
-    source: &SimEnvSource,
-    cfg: &TrainConfig,
-    args: &Args,
-) -> anyhow::Result<()> {
+fn train_loop<M, S>(model: &mut M, source: &S, cfg: &TrainConfig, args: &Args) -> anyhow::Result<()>
+where
+    M: adanav::NavModel,
+    S: adanav::EnvSource,
+    S::Env: adanav::NavEnv<Obs = M::Obs>,
+{
     let bar = indicatif::ProgressBar::new(cfg.iterations as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template(

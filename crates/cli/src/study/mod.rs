@@ -26,10 +26,9 @@ use serde::{Deserialize, Serialize};
 
 use adanav::calibrate::CALIBRATION_FILE;
 use adanav::checkpoint::load_meta;
-use adanav::schedule::lambda_at;
 use adanav::{
     calibrate_tau0, train, Calibration, CalibrationStatistic, ModeSetKind, PriorConfig,
-    TrainConfig, TrainOptions, TriggerKind, UarBlock,
+    TrainConfig, TrainOptions, TriggerKind,
 };
 use adanav_eval::EpisodeRecord;
 use adanav_model::embedded::{EmbeddedModel, GenerationConfig};
@@ -792,20 +791,9 @@ impl Study {
 
     /// The trained policy of a run directory as an evaluation trigger of `kind`.
     pub fn policy(&self, run: &Path, kind: TriggerKind) -> anyhow::Result<LearnedPolicy> {
-        let meta = load_meta(run)
+        Ok(LearnedPolicy::from_run(run, kind)
             .with_context(|| format!("reading {}", run.display()))?
-            .with_context(|| format!("{} holds no checkpoint", run.display()))?;
-        let uar = UarBlock::load(&run.join(&meta.uar_file), meta.dims)?;
-        Ok(LearnedPolicy {
-            kind,
-            uar: Some(uar),
-            prior: meta.config.prior,
-            lambda: lambda_at(
-                &meta.config.schedule,
-                meta.iterations_done,
-                meta.config.iterations,
-            ),
-        })
+            .0)
     }
 
     /// The training config of the main arm with a calibrated tau0.
