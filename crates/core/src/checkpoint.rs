@@ -3,7 +3,10 @@
 //! named by iteration, then `checkpoint.json` (the commit point, written atomically) names
 //! them; files of older checkpoints are removed afterwards.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+
+use candle_core::Tensor;
 
 use serde::{Deserialize, Serialize};
 
@@ -29,6 +32,10 @@ pub struct CheckpointMeta {
     pub uar_file: String,
     /// Optimizer moments file, relative to the run directory.
     pub optimizer_file: String,
+    /// The training procedure's own state beyond block and optimizer (the branch credit's
+    /// buffer), relative to the run directory; `None` when it keeps none.
+    #[serde(default)]
+    pub state_file: Option<String>,
     /// The config the run was started with.
     pub config: TrainConfig,
 }
@@ -40,30 +47,45 @@ fn names(iterations_done: usize) -> (String, String) {
     )
 }
 
-/// Writes a checkpoint into `dir` and removes the files of the one it replaces.
+/// Writes a checkpoint into `dir` (with `state`, the procedure's own tensors, when given)
+/// and removes the files of the one it replaces.
 pub fn save_checkpoint(
     dir: &Path,
     iterations_done: usize,
     uar: &UarBlock,
     opt: &AdamW,
     config: &TrainConfig,
+    state: Option<&HashMap<String, Tensor>>,
 ) -> Result<()> {
     let previous = load_meta(dir)?;
     let (uar_file, optimizer_file) = names(iterations_done);
     uar.save(&dir.join(&uar_file))?;
     save_tensors(&opt.state_tensors(), &dir.join(&optimizer_file))?;
+    let state_file = match state {
+        Some(t) => {
+            let f = format!("state-{iterations_done:06}.safetensors");
+            save_tensors(t, &dir.join(&f))?;
+            Some(f)
+        }
+        None => None,
+    };
     let meta = CheckpointMeta {
         iterations_done,
         optimizer_step: opt.step_count(),
         dims: uar.dims(),
         uar_file: uar_file.clone(),
         optimizer_file: optimizer_file.clone(),
+        state_file: state_file.clone(),
         config: config.clone(),
     };
     write_json(&dir.join(CHECKPOINT_FILE), &meta)?;
     if let Some(old) = previous {
-        for f in [old.uar_file, old.optimizer_file] {
-            if f != uar_file && f != optimizer_file {
+        let keep = [Some(&uar_file), Some(&optimizer_file), state_file.as_ref()];
+        for f in [Some(old.uar_file), Some(old.optimizer_file), old.state_file]
+            .into_iter()
+            .flatten()
+        {
+            if !keep.contains(&Some(&f)) {
                 // A leftover file is harmless; the commit file no longer names it.
                 let _ = std::fs::remove_file(dir.join(f));
             }
@@ -90,6 +112,8 @@ pub struct Restored {
     pub uar: UarBlock,
     /// The optimizer over the block's parameters, state restored.
     pub opt: AdamW,
+    /// The procedure's own tensors, when the checkpoint has them.
+    pub state: Option<HashMap<String, Tensor>>,
 }
 
 /// Restores the checkpoint of `dir`, building the optimizer with `make_opt`.
@@ -105,7 +129,16 @@ pub fn load_checkpoint(
     let opt_path: PathBuf = dir.join(&meta.optimizer_file);
     let tensors = load_tensors(&opt_path)?;
     opt.load_state(&tensors, meta.optimizer_step, &opt_path)?;
-    Ok(Some(Restored { meta, uar, opt }))
+    let state = match &meta.state_file {
+        Some(f) => Some(load_tensors(&dir.join(f))?),
+        None => None,
+    };
+    Ok(Some(Restored {
+        meta,
+        uar,
+        opt,
+        state,
+    }))
 }
 
 /// Errors when a resumed run's config differs from the checkpoint's.

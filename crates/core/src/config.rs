@@ -434,12 +434,14 @@ pub enum Credit {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum BranchLoss {
-    /// Regress the logit margin `p_mode(m) - p_mode(none)` on the decision's advantage
-    /// (squared error): the block learns the value of reasoning at a state, so argmax
-    /// reasons where it is positive and a threshold ranks states by it; it cannot saturate
-    /// the way a softmax policy gradient does (default).
+    /// Fit the logit margin `p_mode(m) - p_mode(none)` to the decisions' advantages by
+    /// ridge regression over the buffer, in closed form on standardised inputs: the block
+    /// learns the value of reasoning at a state, so argmax reasons where it is positive and
+    /// a threshold ranks states by it. It cannot saturate the way a softmax policy
+    /// gradient does, and unlike gradient steps it reaches margins of tens of logits at
+    /// once (default).
     #[default]
-    Regression,
+    Ridge,
     /// `-A (pi_sel(m) - pi_sel(none))`: the policy gradient with both actions' values
     /// known (its gradient vanishes once pi_sel saturates).
     PolicyGradient,
@@ -451,21 +453,32 @@ pub enum BranchLoss {
 pub struct BranchConfig {
     /// Decisions branched per rollout, drawn uniformly without replacement (default: 4).
     pub decisions_per_rollout: usize,
-    /// How the advantages train the block (default: regression).
+    /// How the advantages train the block (default: ridge).
     pub loss: BranchLoss,
     /// The regression's target scale: logits of margin per metre of advantage (default:
     /// 10). The margin sets pi_sel, which the training rollouts sample: at 10, a call
     /// that loses its 0.2 m cost has pi_sel(reason) ~ 0.12 and one that gains 0.5 m ~ 0.99,
     /// so exploration concentrates where reasoning is worth its cost.
     pub logits_per_metre: f64,
+    /// Iterations whose branched decisions each step fits (default: 8): the newest and the
+    /// seven before it.
+    pub buffer_iterations: usize,
+    /// AdamW steps per iteration over the buffer with the policy-gradient loss
+    /// (default: 4).
+    pub steps_per_iteration: usize,
+    /// Ridge penalty per row on standardised inputs (default: 0.1).
+    pub ridge: f64,
 }
 
 impl Default for BranchConfig {
     fn default() -> Self {
         BranchConfig {
             decisions_per_rollout: 4,
-            loss: BranchLoss::Regression,
+            loss: BranchLoss::Ridge,
             logits_per_metre: 10.0,
+            buffer_iterations: 8,
+            steps_per_iteration: 4,
+            ridge: 0.1,
         }
     }
 }
@@ -597,6 +610,15 @@ impl TrainConfig {
                     "train.branch.decisions_per_rollout",
                     "must be at least 1 with credit = \"branch\"",
                 ));
+            }
+            if self.branch.buffer_iterations < 1 || self.branch.steps_per_iteration < 1 {
+                return Err(CoreError::config(
+                    "train.branch",
+                    "buffer_iterations and steps_per_iteration must be at least 1",
+                ));
+            }
+            if !(self.branch.ridge.is_finite() && self.branch.ridge > 0.0) {
+                return Err(CoreError::config("train.branch.ridge", "must be a number > 0"));
             }
             if !(self.branch.logits_per_metre.is_finite() && self.branch.logits_per_metre > 0.0) {
                 return Err(CoreError::config(

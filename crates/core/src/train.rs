@@ -24,10 +24,12 @@
 //! 3'. **advantages**: `A_k = R(reason at k) - R(no reasoning at k)`, the two replays'
 //!     returns (their shared prefix cancels), in metres (for the policy gradient divided
 //!     by the root mean square of the iteration's A_k);
-//! 4'. **loss**: by default a regression of the logit margin `p_mode(mode) - p_mode(none)`
-//!     at s_k on `branch.logits_per_metre x A_k` (squared error; the block learns the
-//!     value of reasoning at a state, and pi_sel follows it);
-//!     or (`branch.loss = "policy_gradient"`) `-(1/#branches) sum_k A_k (pi_sel(mode | s_k) - pi_sel(none | s_k))`, the
+//! 4'. **fit**: by default the logit margin `p_mode(mode) - p_mode(none)` is fitted to
+//!     `branch.logits_per_metre x A_k` by ridge regression over the branches of the last
+//!     `branch.buffer_iterations` iterations (closed form; the block learns the value of
+//!     reasoning at a state, and pi_sel follows it);
+//!     or (`branch.loss = "policy_gradient"`, AdamW steps)
+//!     `-(1/#branches) sum_k A_k (pi_sel(mode | s_k) - pi_sel(none | s_k))`, the
 //!     policy gradient with both actions' values known at s_k; each decision gets its own,
 //!     signed signal instead of a share of one episode-level advantage, which is what made
 //!     the group loss collapse onto "never reason" (Thinkless and AdaCoT report the same
@@ -111,12 +113,12 @@ pub struct IterationLog {
 const REPLAY_BASE: u64 = 1 << 62;
 
 /// The branch credit of one iteration: the decisions branched and the two replays' returns.
-#[derive(Debug, Default)]
-struct Branches {
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct Branches {
     /// (rollout position in the iteration, decision index k, reasoning output at k).
-    at: Vec<(usize, usize, usize)>,
+    pub at: Vec<(usize, usize, usize)>,
     /// `R(reason at k) - R(none at k)` per branch.
-    gains: Vec<f64>,
+    pub gains: Vec<f64>,
 }
 
 /// How a call to [`train`] runs.
@@ -233,10 +235,14 @@ pub fn train_with(
         (true, None) => return Err(CoreError::config("train.resume", "needs a run directory")),
         (false, _) => None,
     };
+    let mut buffer = BranchBuffer::default();
     let (uar, mut opt, start) = match restored {
         Some(r) => {
             if let Some(dir) = opts.run_dir {
                 check_same_config(dir, &r.meta.config, cfg)?;
+            }
+            if let Some(t) = &r.state {
+                buffer = BranchBuffer::from_tensors(t, dims)?;
             }
             (r.uar, r.opt, r.meta.iterations_done)
         }
@@ -296,11 +302,23 @@ pub fn train_with(
                     batch_returns.extend(group_returns(&outcomes, &cfg.reward));
                 }
                 // ==== BRANCH (2'): replay sampled decisions both ways ====
-                branches = branch_rollouts(cfg, &modes, &uar, lambda, iteration, &jobs, &rollouts, &mut rollout)?;
-                // ==== ADVANTAGES and LOSS (3'-4'), STEP ====
-                let (loss, pi_reason) = branch_step(cfg, &uar, &mut opt, &rollouts, &branches)?;
+                branches = branch_rollouts(
+                    cfg,
+                    &modes,
+                    &uar,
+                    lambda,
+                    iteration,
+                    &jobs,
+                    &rollouts,
+                    &mut rollout,
+                )?;
+                // ==== ADVANTAGES into the buffer of the last iterations ====
+                buffer.push(iteration, &rollouts, &branches)?;
+                buffer.keep_from(iteration + 1 - cfg.branch.buffer_iterations.min(iteration + 1));
+                // ==== LOSS (3'-4') over the buffer, STEP(s) ====
+                let (loss, pi_reason) = branch_step(cfg, &uar, &mut opt, &buffer)?;
                 branch_pi_reason = pi_reason;
-                (loss, branches.gains.len())
+                (loss, buffer.rows.len())
             }
         };
 
@@ -332,7 +350,8 @@ pub fn train_with(
         let periodic = done.checked_rem(cfg.checkpoint_every) == Some(0);
         if let Some(dir) = opts.run_dir {
             if periodic || done == end {
-                save_checkpoint(dir, done, &uar, &opt, cfg)?;
+                let state = (cfg.credit == Credit::Branch).then(|| buffer.to_tensors(dims));
+                save_checkpoint(dir, done, &uar, &opt, cfg, state.transpose()?.as_ref())?;
             }
         }
     }
@@ -414,11 +433,12 @@ fn with_entropy_bonus(cfg: &TrainConfig, loss: Tensor, pi_sel: &Tensor, norm: us
     Ok((loss - (h * cfg.entropy_coef)?)?)
 }
 
-/// Step 2' of the branch credit: draws the decisions to branch from every rollout and
-/// replays each both ways (see the module doc). Replays run through `rollout` like the
+/// Step 2' of the branch credit: draws the decisions to branch from every rollout of the
+/// iteration (`rollouts[i]` ran job `jobs[i]`) and replays each both ways (see the module
+/// doc); public so that its replays can be checked against rollouts run by hand. Replays run through `rollout` like the
 /// iteration's own rollouts, with an agent whose [`Scripts`] force their prefixes.
 #[allow(clippy::too_many_arguments)]
-fn branch_rollouts(
+pub fn branch_rollouts(
     cfg: &TrainConfig,
     modes: &ModeSet,
     uar: &UarBlock,
@@ -499,73 +519,318 @@ fn reasoning_output(p_final: Option<&[f64]>, num_outputs: usize) -> usize {
     }
 }
 
-/// Steps 3'-4' and the AdamW step of the branch credit; returns the loss and the mean
-/// pi_sel reasoning mass at the branched states before the step.
+/// One branched decision kept for the regression: its inputs, the reasoning output taken
+/// and the advantage (f32, as the checkpoint stores it, so a resumed run fits the same
+/// numbers).
+#[derive(Debug, Clone, PartialEq)]
+struct BufferedBranch {
+    iteration: usize,
+    history: Vec<f32>,
+    obs: Vec<f32>,
+    instr: Vec<f32>,
+    mode: usize,
+    gain: f32,
+}
+
+/// The branched decisions of the last `branch.buffer_iterations` iterations: each step
+/// fits all of them, so one iteration's few dozen branches do not jerk the block around
+/// (a fitted value over recent on-policy data rather than one noisy minibatch).
+#[derive(Debug, Clone, Default, PartialEq)]
+struct BranchBuffer {
+    rows: Vec<BufferedBranch>,
+}
+
+impl BranchBuffer {
+    fn push(&mut self, iteration: usize, rollouts: &[Rollout], b: &Branches) -> Result<()> {
+        for (&(pos, k, mode), gain) in b.at.iter().zip(&b.gains) {
+            let s = rollouts[pos].samples.get(k).ok_or_else(|| {
+                CoreError::config(
+                    "train.branch",
+                    format!("rollout {pos} has no training sample at decision {k}"),
+                )
+            })?;
+            self.rows.push(BufferedBranch {
+                iteration,
+                history: s.history.clone(),
+                obs: s.obs.clone(),
+                instr: s.instr.clone(),
+                mode,
+                gain: *gain as f32,
+            });
+        }
+        Ok(())
+    }
+
+    /// Drops the rows of iterations before `first`.
+    fn keep_from(&mut self, first: usize) {
+        self.rows.retain(|r| r.iteration >= first);
+    }
+
+    fn to_tensors(&self, d: UarDims) -> Result<std::collections::HashMap<String, Tensor>> {
+        let n = self.rows.len();
+        let dev = Device::Cpu;
+        let cat = |f: &dyn Fn(&BufferedBranch) -> &[f32]| -> Vec<f32> {
+            self.rows.iter().flat_map(|r| f(r).iter().copied()).collect()
+        };
+        let meta: Vec<u32> = self
+            .rows
+            .iter()
+            .flat_map(|r| [r.iteration as u32, r.mode as u32])
+            .collect();
+        let gains: Vec<f32> = self.rows.iter().map(|r| r.gain).collect();
+        Ok([
+            ("history", Tensor::from_vec(cat(&|r| &r.history), (n, d.history), &dev)?),
+            ("obs", Tensor::from_vec(cat(&|r| &r.obs), (n, d.obs), &dev)?),
+            ("instr", Tensor::from_vec(cat(&|r| &r.instr), (n, d.instr), &dev)?),
+            ("iteration_mode", Tensor::from_vec(meta, (n, 2), &dev)?),
+            ("gain", Tensor::from_vec(gains, n, &dev)?),
+        ]
+        .into_iter()
+        .map(|(k, v)| (format!("branch_buffer.{k}"), v))
+        .collect())
+    }
+
+    fn from_tensors(t: &std::collections::HashMap<String, Tensor>, d: UarDims) -> Result<Self> {
+        let get = |k: &str| {
+            t.get(&format!("branch_buffer.{k}")).ok_or_else(|| {
+                CoreError::config(
+                    "checkpoint",
+                    format!("the state file lacks branch_buffer.{k}; start a new run"),
+                )
+            })
+        };
+        let rows2 = |k: &str, w: usize| -> Result<Vec<Vec<f32>>> {
+            let x = get(k)?;
+            if x.dims().len() != 2 || x.dims()[1] != w {
+                return Err(CoreError::config(
+                    "checkpoint",
+                    format!("branch_buffer.{k} has shape {:?}, expected [n, {w}]", x.dims()),
+                ));
+            }
+            Ok(x.to_vec2::<f32>()?)
+        };
+        let (h, o, i) = (rows2("history", d.history)?, rows2("obs", d.obs)?, rows2("instr", d.instr)?);
+        let meta = get("iteration_mode")?.to_vec2::<u32>()?;
+        let gains = get("gain")?.to_vec1::<f32>()?;
+        let n = gains.len();
+        if [h.len(), o.len(), i.len(), meta.len()].iter().any(|&m| m != n) {
+            return Err(CoreError::config("checkpoint", "branch_buffer tensors disagree in length"));
+        }
+        let rows = (0..n)
+            .map(|k| BufferedBranch {
+                iteration: meta[k][0] as usize,
+                history: h[k].clone(),
+                obs: o[k].clone(),
+                instr: i[k].clone(),
+                mode: meta[k][1] as usize,
+                gain: gains[k],
+            })
+            .collect();
+        Ok(BranchBuffer { rows })
+    }
+}
+
+/// Steps 3'-4' and the AdamW step(s) of the branch credit over the buffer; returns the
+/// loss of the first step and the mean pi_sel reasoning mass at the newest iteration's
+/// branched states before it.
 fn branch_step(
     cfg: &TrainConfig,
     uar: &UarBlock,
     opt: &mut AdamW,
-    rollouts: &[Rollout],
-    branches: &Branches,
+    buffer: &BranchBuffer,
 ) -> Result<(f64, f64)> {
-    let n = branches.gains.len();
+    let rows = &buffer.rows;
+    let n = rows.len();
     if n == 0 {
         opt.step(None)?;
         return Ok((0.0, 0.0));
     }
-    let rms = (branches.gains.iter().map(|g| g * g).sum::<f64>() / n as f64).sqrt();
+    let newest = rows.iter().map(|r| r.iteration).max().unwrap_or(0);
+    let rms = (rows.iter().map(|r| (r.gain as f64).powi(2)).sum::<f64>() / n as f64).sqrt();
     let n_out = uar.dims().outputs;
     let mut inputs = Vec::with_capacity(n);
     let mut select = Vec::with_capacity(n * n_out); // +1 at the mode, -1 at "none"
     let mut targets = Vec::with_capacity(n);
-    for (&(pos, k, mode), gain) in branches.at.iter().zip(&branches.gains) {
-        let s = rollouts[pos].samples.get(k).ok_or_else(|| {
-            CoreError::config(
-                "train.branch",
-                format!("rollout {pos} has no training sample at decision {k}"),
-            )
-        })?;
+    let mut newest_rows = Vec::new();
+    for (k, r) in rows.iter().enumerate() {
         inputs.push(UarInput {
-            history: &s.history,
-            obs: &s.obs,
-            instr: &s.instr,
+            history: &r.history,
+            obs: &r.obs,
+            instr: &r.instr,
         });
-        // In metres for the regression (the margin is then the value of reasoning there);
-        // in units of the iteration's rms for the policy gradient (a step size).
+        // In metres x logits_per_metre for the regression (the margin is then the value of
+        // reasoning there); in units of the buffer's rms for the policy gradient.
+        let g = r.gain as f64;
         targets.push(match cfg.branch.loss {
-            BranchLoss::Regression => (gain * cfg.branch.logits_per_metre) as f32,
-            BranchLoss::PolicyGradient if rms > 0.0 => (gain / rms) as f32,
+            BranchLoss::Ridge => (g * cfg.branch.logits_per_metre) as f32,
+            BranchLoss::PolicyGradient if rms > 0.0 => (g / rms) as f32,
             BranchLoss::PolicyGradient => 0.0,
         });
         select.extend((0..n_out).map(|j| match j {
             0 => -1f32,
-            j if j == mode => 1.0,
+            j if j == r.mode => 1.0,
             _ => 0.0,
         }));
+        if r.iteration == newest {
+            newest_rows.push(k as u32);
+        }
     }
     let dev = Device::Cpu;
-    let logits = uar.forward(&uar.batch(&inputs)?)?; // [n, |M|+1]
-    let pi_sel = candle_nn::ops::softmax(&logits, 1)?;
-    let reason_mass =
-        pi_sel.narrow(1, 1, n_out - 1)?.sum_all()?.to_scalar::<f32>()? as f64 / n as f64;
+    let batch = uar.batch(&inputs)?;
     let select = Tensor::from_vec(select, (n, n_out), &dev)?;
     let targets = Tensor::from_vec(targets, n, &dev)?;
-    let pg_loss = match cfg.branch.loss {
-        // -(1/n) sum A (pi_sel(m) - pi_sel(none))
-        BranchLoss::PolicyGradient => {
-            let diff = (&pi_sel * &select)?.sum(1)?;
-            ((diff * &targets)?.sum_all()? / n as f64)?.neg()?
-        }
-        // (1/n) sum (p_mode(m) - p_mode(none) - A)^2
-        BranchLoss::Regression => {
-            let margin = (&logits * &select)?.sum(1)?;
-            ((margin - &targets)?.sqr()?.sum_all()? / n as f64)?
-        }
+    let newest_rows = Tensor::from_vec(newest_rows.clone(), newest_rows.len(), &dev)?;
+    let mut first = None;
+    let mut reason_mass = 0.0;
+    let steps = match cfg.branch.loss {
+        BranchLoss::Ridge => 1,
+        BranchLoss::PolicyGradient => cfg.branch.steps_per_iteration.max(1),
     };
-    let pg_loss_value = pg_loss.to_scalar::<f32>()? as f64;
-    let loss = with_entropy_bonus(cfg, pg_loss, &pi_sel, n)?;
-    opt.step(Some(&loss.backward()?))?;
-    Ok((pg_loss_value, reason_mass))
+    for _ in 0..steps {
+        let logits = uar.forward(&batch)?; // [n, |M|+1]
+        let pi_sel = candle_nn::ops::softmax(&logits, 1)?;
+        let loss = match cfg.branch.loss {
+            // -(1/n) sum A (pi_sel(m) - pi_sel(none))
+            BranchLoss::PolicyGradient => {
+                let diff = (&pi_sel * &select)?.sum(1)?;
+                ((diff * &targets)?.sum_all()? / n as f64)?.neg()?
+            }
+            // (1/n) sum (p_mode(m) - p_mode(none) - target)^2, before the fit
+            BranchLoss::Ridge => {
+                let margin = (&logits * &select)?.sum(1)?;
+                ((margin - &targets)?.sqr()?.sum_all()? / n as f64)?
+            }
+        };
+        if first.is_none() {
+            first = Some(loss.to_scalar::<f32>()? as f64);
+            let newest_pi = pi_sel.index_select(&newest_rows, 0)?;
+            reason_mass = newest_pi.narrow(1, 1, n_out - 1)?.sum_all()?.to_scalar::<f32>()?
+                as f64
+                / newest_rows.dims1()?.max(1) as f64;
+        }
+        match cfg.branch.loss {
+            BranchLoss::Ridge => {
+                fit_ridge(cfg, uar, buffer)?;
+                opt.step(None)?; // the step counter still counts iterations
+            }
+            BranchLoss::PolicyGradient => {
+                let loss = with_entropy_bonus(cfg, loss, &pi_sel, n)?;
+                opt.step(Some(&loss.backward()?))?;
+            }
+        }
+    }
+    Ok((first.unwrap_or(0.0), reason_mass))
+}
+
+/// The ridge fit of [`BranchLoss::Ridge`]: for each reasoning output m with rows in the
+/// buffer, `margin_m(x) = w . x + c` fitted to `logits_per_metre x gain` on m's rows, on
+/// standardised inputs (a constant column is left out) with penalty `ridge x rows` on the
+/// weights but not the intercept, then written back in raw units as output m's row; output
+/// 0 ("none") stays at zero, so the margin is m's logit.
+fn fit_ridge(cfg: &TrainConfig, uar: &UarBlock, buffer: &BranchBuffer) -> Result<()> {
+    let d = uar.dims();
+    let width = d.history + d.obs + d.instr;
+    uar.set_output(0, &vec![0.0; width], 0.0)?;
+    for m in 1..d.outputs {
+        let rows: Vec<&BufferedBranch> = buffer.rows.iter().filter(|r| r.mode == m).collect();
+        if rows.is_empty() {
+            continue;
+        }
+        let n = rows.len() as f64;
+        let x: Vec<Vec<f64>> = rows
+            .iter()
+            .map(|r| {
+                r.history
+                    .iter()
+                    .chain(&r.obs)
+                    .chain(&r.instr)
+                    .map(|v| *v as f64)
+                    .collect()
+            })
+            .collect();
+        let y: Vec<f64> = rows
+            .iter()
+            .map(|r| r.gain as f64 * cfg.branch.logits_per_metre)
+            .collect();
+        let mean: Vec<f64> = (0..width)
+            .map(|j| x.iter().map(|r| r[j]).sum::<f64>() / n)
+            .collect();
+        let sd: Vec<f64> = (0..width)
+            .map(|j| (x.iter().map(|r| (r[j] - mean[j]).powi(2)).sum::<f64>() / n).sqrt())
+            .collect();
+        let used: Vec<usize> = (0..width).filter(|&j| sd[j] > 1e-9).collect();
+        let y_mean = y.iter().sum::<f64>() / n;
+        let k = used.len();
+        // Normal equations (Z'Z + ridge n I) w = Z'(y - mean y).
+        let mut a = vec![0.0; k * k];
+        let mut rhs = vec![0.0; k];
+        for (r, yr) in x.iter().zip(&y) {
+            let z: Vec<f64> = used.iter().map(|&j| (r[j] - mean[j]) / sd[j]).collect();
+            for p in 0..k {
+                rhs[p] += z[p] * (yr - y_mean);
+                for q in 0..=p {
+                    a[p * k + q] += z[p] * z[q];
+                }
+            }
+        }
+        for p in 0..k {
+            a[p * k + p] += cfg.branch.ridge * n;
+            for q in 0..p {
+                a[q * k + p] = a[p * k + q];
+            }
+        }
+        let w = solve_spd(&mut a, &mut rhs, k).ok_or_else(|| {
+            CoreError::config("train.branch.ridge", "the ridge system is not positive definite")
+        })?;
+        let mut raw = vec![0f32; width];
+        let mut intercept = y_mean;
+        for (p, &j) in used.iter().enumerate() {
+            raw[j] = (w[p] / sd[j]) as f32;
+            intercept -= w[p] / sd[j] * mean[j];
+        }
+        uar.set_output(m, &raw, intercept as f32)?;
+    }
+    Ok(())
+}
+
+/// Solves `a x = b` for a symmetric positive definite `k x k` matrix by Cholesky
+/// factorisation in place; `None` when it is not positive definite.
+fn solve_spd(a: &mut [f64], b: &mut [f64], k: usize) -> Option<Vec<f64>> {
+    // a = L L' (L in the lower triangle).
+    for j in 0..k {
+        let mut d = a[j * k + j];
+        for p in 0..j {
+            d -= a[j * k + p] * a[j * k + p];
+        }
+        if d <= 0.0 {
+            return None;
+        }
+        let d = d.sqrt();
+        a[j * k + j] = d;
+        for i in j + 1..k {
+            let mut s = a[i * k + j];
+            for p in 0..j {
+                s -= a[i * k + p] * a[j * k + p];
+            }
+            a[i * k + j] = s / d;
+        }
+    }
+    // L y = b, then L' x = y.
+    for i in 0..k {
+        let mut s = b[i];
+        for p in 0..i {
+            s -= a[i * k + p] * b[p];
+        }
+        b[i] = s / a[i * k + i];
+    }
+    for i in (0..k).rev() {
+        let mut s = b[i];
+        for p in i + 1..k {
+            s -= a[p * k + i] * b[p];
+        }
+        b[i] = s / a[i * k + i];
+    }
+    Some(b.to_vec())
 }
 
 /// The episode of the `visit`-th episode slot: epoch-wise shuffles from (seed, epoch).

@@ -122,6 +122,41 @@ impl UarBlock {
         Ok(())
     }
 
+    /// Sets the weights and bias of output `k` (the row of W1, W2, W3 and b): `w` holds
+    /// the history, observation and instruction weights in that order.
+    pub fn set_output(&self, k: usize, w: &[f32], bias: f32) -> Result<()> {
+        let d = self.dims;
+        if k >= d.outputs || w.len() != d.history + d.obs + d.instr {
+            return Err(CoreError::config(
+                "uar",
+                format!(
+                    "output {k} with {} weights for a block of {} outputs and {} inputs",
+                    w.len(),
+                    d.outputs,
+                    d.history + d.obs + d.instr
+                ),
+            ));
+        }
+        let parts = [
+            (&self.w1, 0, d.history),
+            (&self.w2, d.history, d.obs),
+            (&self.w3, d.history + d.obs, d.instr),
+        ];
+        for (var, from, width) in parts {
+            if width == 0 {
+                continue;
+            }
+            let mut m = var.as_tensor().to_vec2::<f32>()?;
+            m[k].copy_from_slice(&w[from..from + width]);
+            let flat: Vec<f32> = m.into_iter().flatten().collect();
+            var.set(&Tensor::from_vec(flat, (d.outputs, width), &Device::Cpu)?)?;
+        }
+        let mut b = self.b.as_tensor().to_vec1::<f32>()?;
+        b[k] = bias;
+        self.b.set(&Tensor::from_vec(b, d.outputs, &Device::Cpu)?)?;
+        Ok(())
+    }
+
     /// The block's sizes.
     pub fn dims(&self) -> UarDims {
         self.dims

@@ -60,7 +60,25 @@ fn read_log(dir: &std::path::Path) -> Vec<IterationLog> {
 
 #[test]
 fn resume_matches_uninterrupted_run_bit_for_bit() {
-    let cfg = config();
+    resume_matches(&config());
+}
+
+/// The same with the branch credit: its replays, decisions drawn and regression resume too.
+#[test]
+fn a_branch_credit_run_resumes_bit_for_bit() {
+    let mut cfg = config();
+    cfg.credit = adanav::Credit::Branch;
+    cfg.group_size = 1;
+    cfg.branch.decisions_per_rollout = 2;
+    cfg.reward.reference = adanav::CostReference::Zero;
+    cfg.reward.call_cost = 0.2;
+    cfg.reward.cost_weight = 0.0;
+    cfg.agent.history.progress_features = true;
+    resume_matches(&cfg);
+}
+
+fn resume_matches(cfg: &TrainConfig) {
+    let cfg = cfg.clone();
     let set = corridors();
 
     let full_dir = tempfile::tempdir().unwrap();

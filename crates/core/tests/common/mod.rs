@@ -143,14 +143,24 @@ impl EnvSource for CorridorSet {
 
 struct Slot {
     rng: ChaCha8Rng,
+    seed: u64,
     last_x: u32,
     reasoned_at: Option<u32>,
+    /// Draft acts per cell so far (keyed sampling).
+    visits: std::collections::HashMap<u32, u32>,
+    /// The last call was `reason` (the next act re-decides the same draw).
+    just_reasoned: bool,
 }
 
 /// The mock base model.
 pub struct MockModel {
     slots: Vec<Slot>,
     pub reason_tokens: u32,
+    /// Draw each act's randomness from (seed, cell, visit of the cell) instead of one
+    /// stream, so that a reasoning call does not shift every later draw: a replay that
+    /// flips one decision then differs from its original only through what the decision
+    /// changed, as with a greedy model.
+    pub keyed: bool,
     pub act_calls: usize,
     pub reason_calls: usize,
 }
@@ -160,6 +170,7 @@ impl MockModel {
         MockModel {
             slots: Vec::new(),
             reason_tokens,
+            keyed: false,
             act_calls: 0,
             reason_calls: 0,
         }
@@ -178,8 +189,11 @@ impl NavModel for MockModel {
     fn begin(&mut self, slot: usize, e: &EpisodeStart) -> Result<()> {
         let fresh = Slot {
             rng: ChaCha8Rng::seed_from_u64(e.seed),
+            seed: e.seed,
             last_x: 0,
             reasoned_at: None,
+            visits: Default::default(),
+            just_reasoned: false,
         };
         let used = self.slots.len();
         match self.slots.get_mut(slot) {
@@ -219,7 +233,17 @@ impl NavModel for MockModel {
                         .map(|a| if *a == o.correct { 0.97 } else { 0.01 })
                         .collect()
                 };
-                let u: f64 = slot.rng.random();
+                let u: f64 = if self.keyed {
+                    let v = slot.visits.entry(o.x).or_insert(0);
+                    if !slot.just_reasoned {
+                        *v += 1;
+                    }
+                    let key = slot.seed ^ ((o.x as u64) << 32) ^ (*v as u64);
+                    ChaCha8Rng::seed_from_u64(key).random()
+                } else {
+                    slot.rng.random()
+                };
+                slot.just_reasoned = false;
                 let mut acc = 0.0;
                 let mut action = ACTIONS[3];
                 for (a, p) in ACTIONS.iter().zip(&probs) {
@@ -252,6 +276,7 @@ impl NavModel for MockModel {
             .map(|r| {
                 let slot = &mut self.slots[r.slot];
                 slot.reasoned_at = Some(slot.last_x);
+                slot.just_reasoned = true;
                 ReasonOutput {
                     text: format!(
                         "{}: the way on from cell {} is clear",
