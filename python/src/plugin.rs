@@ -750,15 +750,20 @@ impl Trigger {
 
     /// One decision for a draft action's entropy: the mode to reason in (`None` = act
     /// without reasoning) and p_final for the lambda-based kinds. `draft_stop`: whether the
-    /// draft action is STOP (a progress feature of blocks trained with them).
-    #[pyo3(signature = (entropy, obs_feature=None, instruction_feature=None, draft_stop=false))]
+    /// draft action is STOP, `forward_steps`: forward primitives executed since the last
+    /// decision (progress features of blocks trained with them).
+    #[pyo3(signature = (entropy, obs_feature=None, instruction_feature=None, draft_stop=false, forward_steps=0))]
     fn decide(
         &mut self,
         entropy: f64,
         obs_feature: Option<Vec<f32>>,
         instruction_feature: Option<Vec<f32>>,
         draft_stop: bool,
+        forward_steps: u32,
     ) -> PyResult<(Option<String>, Option<Vec<f64>>)> {
+        for _ in 0..forward_steps {
+            self.hist.note_primitive(true);
+        }
         if !entropy.is_finite() || entropy < 0.0 {
             return Err(err(format!(
                 "entropy {entropy}: must be a finite value >= 0 (nats)"

@@ -147,6 +147,9 @@ pub struct Script {
     pub seed_of: u64,
     /// Output indices of the first `forced.len()` decisions.
     pub forced: Vec<usize>,
+    /// The output index of every later decision (`Some(0)`: never reason again); `None`
+    /// lets the trigger decide.
+    pub after: Option<usize>,
 }
 
 /// Scripts by the rollout index of the replay.
@@ -275,6 +278,8 @@ pub struct AgentEpisode {
     decision_steps: u32,
     /// Forced output indices of the first decisions (a replay's [`Script`]).
     forced: Vec<usize>,
+    /// The forced output of the decisions after them, if any.
+    forced_after: Option<usize>,
     clock: Instant,
 }
 
@@ -323,6 +328,7 @@ impl AgentEpisode {
         distance: f64,
     ) {
         push_step(&mut self.rollout.record, action, call, pose, distance);
+        self.hist.note_primitive(action == Action::MoveForward);
         self.rollout.outcome.steps.push(RewardStep {
             distance_after: distance,
             reasoning_tokens: call.map_or(0, |c| c.reasoning_tokens),
@@ -565,6 +571,7 @@ impl Agent<'_> {
             pending: None,
             decision_steps: 0,
             forced: script.map(|s| s.forced.clone()).unwrap_or_default(),
+            forced_after: script.and_then(|s| s.after),
             clock: Instant::now(),
         })
     }
@@ -659,7 +666,12 @@ impl Agent<'_> {
             )?;
             // A replay's forced prefix: the trigger still drew (its random stream stays in
             // step with the original rollout's); only the outcome is replaced.
-            if let Some(&forced) = r.forced.get(r.decision_steps as usize) {
+            let forced = match r.forced.get(r.decision_steps as usize) {
+                Some(&f) => Some(f),
+                None if !r.forced.is_empty() => r.forced_after,
+                None => None,
+            };
+            if let Some(forced) = forced {
                 if forced >= n_out {
                     return Err(CoreError::config(
                         "script",

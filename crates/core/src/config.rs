@@ -447,6 +447,21 @@ pub enum BranchLoss {
     PolicyGradient,
 }
 
+/// What a branch's two replays do after the branched decision.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Continuation {
+    /// Never reason again: the advantage is the value of this one call given the calls
+    /// before it, the quantity a budget spends greedily (default). A summary stays in
+    /// context, so a continuation that reasons soon after would hide most of a call's
+    /// value.
+    #[default]
+    None,
+    /// The argmax of p_final at the iteration's lambda (policy evaluation of the current
+    /// trigger).
+    Policy,
+}
+
 /// Settings of [`Credit::Branch`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -468,6 +483,8 @@ pub struct BranchConfig {
     pub steps_per_iteration: usize,
     /// Ridge penalty per row on standardised inputs (default: 0.1).
     pub ridge: f64,
+    /// What the replays do after the branched decision (default: none).
+    pub continuation: Continuation,
 }
 
 impl Default for BranchConfig {
@@ -479,6 +496,7 @@ impl Default for BranchConfig {
             buffer_iterations: 8,
             steps_per_iteration: 4,
             ridge: 0.1,
+            continuation: Continuation::None,
         }
     }
 }

@@ -26,9 +26,15 @@
 //! | +1 | instruction length in words / 40 | >= 0 |
 //! | +2 | the draft action of this decision is STOP | {0, 1} |
 //! | +3 | reasoning calls so far / 5 (uncapped) | >= 0 |
+//! | +4 | r = forward steps executed / instruction words, capped at 3 | [0, 3] |
+//! | +5 | r^2 | [0, 9] |
 //!
 //! A linear logit over +0 and +1 places its boundary at "decisions ~ c x words", i.e. at a
-//! fixed share of the expected path, which is how far the agent is likely to be.
+//! fixed share of the expected path. r is a sharper reading of how far along the path the
+//! agent is (a path's length grows with its instruction's; measured on the default
+//! dataset without reasoning, the share of decisions within 3 m of the goal rises from 0
+//! at r < 0.2 to about 0.4 at r ~ 1 and falls beyond), and r with r^2 let a linear logit
+//! place a bump over it.
 //!
 //! All entries are empty-history safe (0 before the first step). The history stores the
 //! draft entropies, i.e. those of the action generated before any reasoning at that step,
@@ -40,7 +46,7 @@ use serde::{Deserialize, Serialize};
 pub const BASE_FEATURES: usize = 6;
 
 /// Number of progress features after the one-hot (with `progress_features`).
-pub const PROGRESS_FEATURES: usize = 4;
+pub const PROGRESS_FEATURES: usize = 6;
 
 /// Scale of the decision count and of the instruction length (both per 40).
 const PROGRESS_SCALE: f64 = 40.0;
@@ -89,6 +95,7 @@ pub struct EntropyHistory {
     calls: u32,
     instruction_words: usize,
     draft_stop: bool,
+    forward_steps: u32,
 }
 
 impl EntropyHistory {
@@ -107,6 +114,7 @@ impl EntropyHistory {
             calls: 0,
             instruction_words: 0,
             draft_stop: false,
+            forward_steps: 0,
         }
     }
 
@@ -129,6 +137,13 @@ impl EntropyHistory {
             } else {
                 0
             }
+    }
+
+    /// Counts an executed primitive (forward steps are a progress feature).
+    pub fn note_primitive(&mut self, forward: bool) {
+        if forward {
+            self.forward_steps = self.forward_steps.saturating_add(1);
+        }
     }
 
     /// Marks whether the current decision's draft action is STOP (before the trigger reads
@@ -224,6 +239,8 @@ impl EntropyHistory {
                 if self.draft_stop { 1.0 } else { 0.0 },
                 (self.calls as f64 / CALLS_SCALE) as f32,
             ]);
+            let r = (self.forward_steps as f64 / self.instruction_words.max(1) as f64).min(3.0);
+            f.extend([r as f32, (r * r) as f32]);
         }
         f
     }
@@ -275,11 +292,16 @@ mod tests {
             ..HistoryConfig::default()
         };
         let mut h = EntropyHistory::for_instruction(cfg, 2, "walk past the sofa and stop");
-        assert_eq!(EntropyHistory::feature_len(&cfg, 2), 12);
+        assert_eq!(EntropyHistory::feature_len(&cfg, 2), 14);
         let f = h.features();
-        assert_eq!(f.len(), 12);
-        // 0 decisions, 6 words / 40, no STOP draft, 0 calls.
-        assert_eq!(&f[8..], &[0.0, 0.15, 0.0, 0.0]);
+        assert_eq!(f.len(), 14);
+        // 0 decisions, 6 words / 40, no STOP draft, 0 calls, no forward steps.
+        assert_eq!(&f[8..], &[0.0, 0.15, 0.0, 0.0, 0.0, 0.0]);
+        for fwd in [true, false, true, true] {
+            h.note_primitive(fwd);
+        }
+        // 3 forward steps / 6 words = 0.5.
+        assert_eq!(&h.features()[12..], &[0.5, 0.25]);
         for (i, stop) in [(0, false), (1, false), (0, true)] {
             h.push(1.0);
             h.set_draft_stop(stop);
@@ -290,7 +312,7 @@ mod tests {
         }
         let f = h.features();
         // 3 decisions, the STOP mark cleared by the decision, 1 call / 5.
-        assert_eq!(&f[8..], &[0.075, 0.15, 0.0, 0.2]);
+        assert_eq!(&f[8..12], &[0.075, 0.15, 0.0, 0.2]);
         // Past the steps-since cap the decision count still moves.
         for _ in 0..30 {
             h.push(1.0);

@@ -50,7 +50,7 @@ pub use agent::{
 };
 pub use calibrate::{calibrate_tau0, Calibration};
 pub use config::{
-    AgentConfig, BranchConfig, BranchLoss, CalibrationConfig, Credit, CalibrationStatistic, CostReference, LengthBasis,
+    AgentConfig, BranchConfig, BranchLoss, CalibrationConfig, Continuation, Credit, CalibrationStatistic, CostReference, LengthBasis,
     NoSuccessRule, PriorConfig, PriorUnits, RewardConfig, ScheduleConfig, ScheduleKind, Selection,
     TrainConfig, TriggerConfig, TriggerKind, UarConfig,
 };

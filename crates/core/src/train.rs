@@ -19,8 +19,10 @@
 //! 2'. **branch**: from each rollout, `branch.decisions_per_rollout` decisions k are drawn;
 //!     each is replayed twice with the rollout's seed, its decisions before k forced
 //!     ([`crate::agent::Script`]), at k once without reasoning and once in a mode (the
-//!     most probable mode of p_final there), and after k by the argmax of p_final at the
-//!     iteration's lambda (the policy being improved, prior fused);
+//!     most probable mode of p_final there), and after k without reasoning
+//!     (`branch.continuation = "none"`, default: the value of this one call given the
+//!     calls before it) or by the argmax of p_final at the iteration's lambda
+//!     (`"policy"`);
 //! 3'. **advantages**: `A_k = R(reason at k) - R(no reasoning at k)`, the two replays'
 //!     returns (their shared prefix cancels), in metres (for the policy gradient divided
 //!     by the root mean square of the iteration's A_k);
@@ -57,7 +59,7 @@ use crate::adamw::{AdamW, AdamWParams};
 use crate::agent::{Agent, Rollout};
 use crate::checkpoint::{check_same_config, load_checkpoint, save_checkpoint};
 use crate::agent::{Script, Scripts};
-use crate::config::{BranchLoss, Credit, Selection, TrainConfig};
+use crate::config::{BranchLoss, Continuation, Credit, Selection, TrainConfig};
 use crate::env::EnvSource;
 use crate::error::{CoreError, Result};
 use crate::history::EntropyHistory;
@@ -470,7 +472,18 @@ pub fn branch_rollouts(
             for arm in [0, mode] {
                 let mut forced = prefix.clone();
                 forced.push(arm);
-                scripts.insert(next, Script { seed_of: index, forced });
+                let after = match cfg.branch.continuation {
+                    Continuation::None => Some(0),
+                    Continuation::Policy => None,
+                };
+                scripts.insert(
+                    next,
+                    Script {
+                        seed_of: index,
+                        forced,
+                        after,
+                    },
+                );
                 replay_jobs.push((episode, next));
                 next += 1;
             }

@@ -94,8 +94,8 @@ fn replays_retrace_their_prefix_and_gains_are_the_difference_of_returns() {
     .unwrap();
     assert!(branches.gains.len() >= 12, "{branches:?}");
 
-    // The same replays by hand: the rollout's seed, its decisions forced up to k, then the
-    // argmax of p_final at the same lambda.
+    // The same replays by hand: the rollout's seed, its decisions forced up to k, then no
+    // more reasoning (the default continuation).
     let mut trigger = Trigger::training(cfg.trigger, lambda);
     trigger.selection = Selection::Argmax;
     let mut flips = 0;
@@ -110,6 +110,7 @@ fn replays_retrace_their_prefix_and_gains_are_the_difference_of_returns() {
                 Script {
                     seed_of: jobs[pos].1,
                     forced,
+                    after: Some(0),
                 },
             )]);
             let a = Agent {
@@ -126,6 +127,7 @@ fn replays_retrace_their_prefix_and_gains_are_the_difference_of_returns() {
                 "rollout {pos}, decision {k}"
             );
             assert_eq!(replay.decisions[k].index, arm);
+            assert!(replay.decisions[k + 1..].iter().all(|d| d.index == 0));
             arms.push(replay);
         }
         let returns = group_returns(
