@@ -485,6 +485,10 @@ pub struct BranchConfig {
     pub ridge: f64,
     /// What the replays do after the branched decision (default: none).
     pub continuation: Continuation,
+    /// Fit the ridge on the history features only, leaving the observation and
+    /// instruction weights at zero (default: false, all inputs). With a few thousand
+    /// branches, 2 x 96 pooled features fit noise.
+    pub history_only: bool,
 }
 
 impl Default for BranchConfig {
@@ -497,6 +501,7 @@ impl Default for BranchConfig {
             steps_per_iteration: 4,
             ridge: 0.1,
             continuation: Continuation::None,
+            history_only: false,
         }
     }
 }

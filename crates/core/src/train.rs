@@ -737,7 +737,8 @@ fn branch_step(
 
 /// The ridge fit of [`BranchLoss::Ridge`]: for each reasoning output m with rows in the
 /// buffer, `margin_m(x) = w . x + c` fitted to `logits_per_metre x gain` on m's rows, on
-/// standardised inputs (a constant column is left out) with penalty `ridge x rows` on the
+/// standardised inputs (a constant column is left out; with `branch.history_only` the
+/// observation and instruction columns too) with penalty `ridge x rows` on the
 /// weights but not the intercept, then written back in raw units as output m's row; output
 /// 0 ("none") stays at zero, so the margin is m's logit.
 fn fit_ridge(cfg: &TrainConfig, uar: &UarBlock, buffer: &BranchBuffer) -> Result<()> {
@@ -771,7 +772,12 @@ fn fit_ridge(cfg: &TrainConfig, uar: &UarBlock, buffer: &BranchBuffer) -> Result
         let sd: Vec<f64> = (0..width)
             .map(|j| (x.iter().map(|r| (r[j] - mean[j]).powi(2)).sum::<f64>() / n).sqrt())
             .collect();
-        let used: Vec<usize> = (0..width).filter(|&j| sd[j] > 1e-9).collect();
+        let inputs = if cfg.branch.history_only {
+            d.history
+        } else {
+            width
+        };
+        let used: Vec<usize> = (0..inputs).filter(|&j| sd[j] > 1e-9).collect();
         let y_mean = y.iter().sum::<f64>() / n;
         let k = used.len();
         // Normal equations (Z'Z + ridge n I) w = Z'(y - mean y).
