@@ -331,4 +331,105 @@ fn demo_pipeline_writes_a_complete_report_and_resumes() {
     // sigma 0.75 spreads is the main run's: reused, not trained again.
     assert!(!report.join("train/sigma0.75").exists());
     assert!(report.join("train/sigma1.5").exists() && report.join("train/prior_nats").exists());
+
+    // Branch credit with a reasoner of known value (oracle texts, half of them replaced by
+    // the model's own), then that block at a calls budget chosen on val_seen.
+    std::fs::write(root.join("branch.toml"), BRANCH).unwrap();
+    let cal = "report/calibration/p85_calibration.json";
+    let train_args = [
+        "train",
+        "--model",
+        "embedded",
+        "--checkpoint",
+        "ckpt",
+        "--episodes",
+        "data/r2r/train/train.json.gz",
+        "--calibration",
+        cal,
+        "--config",
+        "branch.toml",
+        "--reasoning-text",
+        "oracle:0.5",
+        "--out",
+        "branch",
+    ];
+    adanav(&train_args, root);
+    let log = std::fs::read_to_string(root.join("branch/train_log.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = log.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), 2, "{log}");
+    assert!(lines.iter().all(|l| l["branches"].as_u64().unwrap() > 0), "{log}");
+    assert_eq!(
+        std::fs::read_to_string(root.join("branch/reasoning_text.txt")).unwrap(),
+        "oracle:0.5\n"
+    );
+    let budget_args = [
+        "eval",
+        "--model",
+        "embedded",
+        "--checkpoint",
+        "ckpt",
+        "--data",
+        "data",
+        "--split",
+        "val_unseen",
+        "--reasoning",
+        "adanav",
+        "--uar",
+        "branch",
+        "--reasoning-text",
+        "oracle:0.5",
+        "--budget",
+        "1",
+        "--budget-episodes",
+        "3",
+        "--out",
+        "budget",
+    ];
+    adanav(&budget_args, root);
+    let point: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("budget/budget.json")).unwrap())
+            .unwrap();
+    assert_eq!(point["budget"], 1.0, "{point}");
+    assert_eq!(point["episodes"], 3, "{point}");
+    assert_eq!(point["probes"].as_array().unwrap().len(), 10, "{point}");
+    let run: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("budget/run.json")).unwrap())
+            .unwrap();
+    assert_eq!(run["model"]["reasoning_text"], "oracle:0.5", "{run}");
+    assert_eq!(run["policy"]["threshold"], point["threshold"], "{run}");
+    // A bad dial is refused naming the values.
+    let bad = Command::new(env!("CARGO_BIN_EXE_adanav"))
+        .args(["eval", "--model", "embedded", "--reasoning-text", "oracle:2", "--out", "x"])
+        .current_dir(root)
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("oracle:Q"));
 }
+
+/// Two iterations of branch credit on the toy pipeline's checkpoint.
+const BRANCH: &str = r#"
+iterations = 2
+episodes_per_iteration = 2
+group_size = 1
+checkpoint_every = 1
+credit = "branch"
+
+[branch]
+decisions_per_rollout = 2
+history_only = true
+
+[reward]
+beta = 1.0
+reference = "zero"
+cost_weight = 0.0
+call_cost = 0.3
+success_bonus = 5.0
+success_distance = 3.0
+
+[agent]
+max_steps = 40
+
+[agent.history]
+progress_features = true
+"#;

@@ -641,7 +641,10 @@ impl TrainConfig {
                 ));
             }
             if !(self.branch.ridge.is_finite() && self.branch.ridge > 0.0) {
-                return Err(CoreError::config("train.branch.ridge", "must be a number > 0"));
+                return Err(CoreError::config(
+                    "train.branch.ridge",
+                    "must be a number > 0",
+                ));
             }
             if !(self.branch.logits_per_metre.is_finite() && self.branch.logits_per_metre > 0.0) {
                 return Err(CoreError::config(

@@ -44,15 +44,14 @@ pub mod trigger;
 pub mod uar;
 
 pub use agent::{
-    Script, Scripts,
     decision_rng, push_step, rollout_seed, Agent, AgentEpisode, Deciding, DecisionMark,
-    DecisionSample, ModelCall, Rollout, StepDecision, StreamStats,
+    DecisionSample, ModelCall, Rollout, Script, Scripts, StepDecision, StreamStats,
 };
 pub use calibrate::{calibrate_tau0, Calibration};
 pub use config::{
-    AgentConfig, BranchConfig, BranchLoss, CalibrationConfig, Continuation, Credit, CalibrationStatistic, CostReference, LengthBasis,
-    NoSuccessRule, PriorConfig, PriorUnits, RewardConfig, ScheduleConfig, ScheduleKind, Selection,
-    TrainConfig, TriggerConfig, TriggerKind, UarConfig,
+    AgentConfig, BranchConfig, BranchLoss, CalibrationConfig, CalibrationStatistic, Continuation,
+    CostReference, Credit, LengthBasis, NoSuccessRule, PriorConfig, PriorUnits, RewardConfig,
+    ScheduleConfig, ScheduleKind, Selection, TrainConfig, TriggerConfig, TriggerKind, UarConfig,
 };
 pub use entropy::{action_entropy, ActionEntropy, EntropyBound, TokenDistributions};
 pub use env::{EnvSource, NavEnv};

@@ -212,7 +212,10 @@ mod tests {
             success_bonus: 2.0,
             ..cfg
         };
-        let s = RolloutOutcome { success: true, ..o };
+        let s = RolloutOutcome {
+            success: true,
+            ..o.clone()
+        };
         assert!((task_return(&s, Some(2.0), &bonus) - 0.75).abs() < 1e-12);
         // A call cost of 0.5 m at the two reasoning steps: - 0.5 - 0.25 * 0.5.
         let per_call = RewardConfig {

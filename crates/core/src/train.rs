@@ -57,8 +57,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::adamw::{AdamW, AdamWParams};
 use crate::agent::{Agent, Rollout};
-use crate::checkpoint::{check_same_config, load_checkpoint, save_checkpoint};
 use crate::agent::{Script, Scripts};
+use crate::checkpoint::{check_same_config, load_checkpoint, save_checkpoint};
 use crate::config::{BranchLoss, Continuation, Credit, Selection, TrainConfig};
 use crate::env::EnvSource;
 use crate::error::{CoreError, Result};
@@ -339,7 +339,8 @@ pub fn train_with(
             let k = branches.gains.len() as f64;
             log.branches = branches.gains.len();
             log.branch_gain_mean = branches.gains.iter().sum::<f64>() / k;
-            log.branch_gain_positive = branches.gains.iter().filter(|g| **g > 0.0).count() as f64 / k;
+            log.branch_gain_positive =
+                branches.gains.iter().filter(|g| **g > 0.0).count() as f64 / k;
             log.branch_pi_reason = branch_pi_reason;
         }
         if let Some(dir) = opts.run_dir {
@@ -424,7 +425,12 @@ fn group_step(
 }
 
 /// `loss - entropy_coef (1/norm) sum H(pi_sel)` (normalised like the policy-gradient term).
-fn with_entropy_bonus(cfg: &TrainConfig, loss: Tensor, pi_sel: &Tensor, norm: usize) -> Result<Tensor> {
+fn with_entropy_bonus(
+    cfg: &TrainConfig,
+    loss: Tensor,
+    pi_sel: &Tensor,
+    norm: usize,
+) -> Result<Tensor> {
     if cfg.entropy_coef <= 0.0 {
         return Ok(loss);
     }
@@ -460,7 +466,9 @@ pub fn branch_rollouts(
             continue;
         }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
-            cfg.seed ^ 0x6272_616e_6368_0000 ^ index.wrapping_mul(0x9e37_79b9_7f4a_7c15)
+            cfg.seed
+                ^ 0x6272_616e_6368_0000
+                ^ index.wrapping_mul(0x9e37_79b9_7f4a_7c15)
                 ^ (iteration as u64).rotate_left(32),
         );
         let mut ks = rand::seq::index::sample(&mut rng, n, cfg.branch.decisions_per_rollout.min(n))
@@ -504,7 +512,11 @@ pub fn branch_rollouts(
     if replays.len() != replay_jobs.len() {
         return Err(CoreError::config(
             "train.rollouts",
-            format!("{} replays came back for {} jobs", replays.len(), replay_jobs.len()),
+            format!(
+                "{} replays came back for {} jobs",
+                replays.len(),
+                replay_jobs.len()
+            ),
         ));
     }
     for pair in replays.chunks(2) {
@@ -583,7 +595,10 @@ impl BranchBuffer {
         let n = self.rows.len();
         let dev = Device::Cpu;
         let cat = |f: &dyn Fn(&BufferedBranch) -> &[f32]| -> Vec<f32> {
-            self.rows.iter().flat_map(|r| f(r).iter().copied()).collect()
+            self.rows
+                .iter()
+                .flat_map(|r| f(r).iter().copied())
+                .collect()
         };
         let meta: Vec<u32> = self
             .rows
@@ -592,9 +607,15 @@ impl BranchBuffer {
             .collect();
         let gains: Vec<f32> = self.rows.iter().map(|r| r.gain).collect();
         Ok([
-            ("history", Tensor::from_vec(cat(&|r| &r.history), (n, d.history), &dev)?),
+            (
+                "history",
+                Tensor::from_vec(cat(&|r| &r.history), (n, d.history), &dev)?,
+            ),
             ("obs", Tensor::from_vec(cat(&|r| &r.obs), (n, d.obs), &dev)?),
-            ("instr", Tensor::from_vec(cat(&|r| &r.instr), (n, d.instr), &dev)?),
+            (
+                "instr",
+                Tensor::from_vec(cat(&|r| &r.instr), (n, d.instr), &dev)?,
+            ),
             ("iteration_mode", Tensor::from_vec(meta, (n, 2), &dev)?),
             ("gain", Tensor::from_vec(gains, n, &dev)?),
         ]
@@ -617,17 +638,30 @@ impl BranchBuffer {
             if x.dims().len() != 2 || x.dims()[1] != w {
                 return Err(CoreError::config(
                     "checkpoint",
-                    format!("branch_buffer.{k} has shape {:?}, expected [n, {w}]", x.dims()),
+                    format!(
+                        "branch_buffer.{k} has shape {:?}, expected [n, {w}]",
+                        x.dims()
+                    ),
                 ));
             }
             Ok(x.to_vec2::<f32>()?)
         };
-        let (h, o, i) = (rows2("history", d.history)?, rows2("obs", d.obs)?, rows2("instr", d.instr)?);
+        let (h, o, i) = (
+            rows2("history", d.history)?,
+            rows2("obs", d.obs)?,
+            rows2("instr", d.instr)?,
+        );
         let meta = get("iteration_mode")?.to_vec2::<u32>()?;
         let gains = get("gain")?.to_vec1::<f32>()?;
         let n = gains.len();
-        if [h.len(), o.len(), i.len(), meta.len()].iter().any(|&m| m != n) {
-            return Err(CoreError::config("checkpoint", "branch_buffer tensors disagree in length"));
+        if [h.len(), o.len(), i.len(), meta.len()]
+            .iter()
+            .any(|&m| m != n)
+        {
+            return Err(CoreError::config(
+                "checkpoint",
+                "branch_buffer tensors disagree in length",
+            ));
         }
         let rows = (0..n)
             .map(|k| BufferedBranch {
@@ -717,8 +751,10 @@ fn branch_step(
         if first.is_none() {
             first = Some(loss.to_scalar::<f32>()? as f64);
             let newest_pi = pi_sel.index_select(&newest_rows, 0)?;
-            reason_mass = newest_pi.narrow(1, 1, n_out - 1)?.sum_all()?.to_scalar::<f32>()?
-                as f64
+            reason_mass = newest_pi
+                .narrow(1, 1, n_out - 1)?
+                .sum_all()?
+                .to_scalar::<f32>()? as f64
                 / newest_rows.dims1()?.max(1) as f64;
         }
         match cfg.branch.loss {
@@ -799,7 +835,10 @@ fn fit_ridge(cfg: &TrainConfig, uar: &UarBlock, buffer: &BranchBuffer) -> Result
             }
         }
         let w = solve_spd(&mut a, &mut rhs, k).ok_or_else(|| {
-            CoreError::config("train.branch.ridge", "the ridge system is not positive definite")
+            CoreError::config(
+                "train.branch.ridge",
+                "the ridge system is not positive definite",
+            )
         })?;
         let mut raw = vec![0f32; width];
         let mut intercept = y_mean;

@@ -8,9 +8,9 @@ mod common;
 use adanav::reward::group_returns;
 use adanav::train::branch_rollouts;
 use adanav::{
-    train, training_agent, Agent, CostReference, Credit, EnvSource, ModeSet, ModeSetKind,
-    Rollout, Script, Scripts, Selection, TrainConfig, TrainOptions, Trigger, TriggerConfig,
-    TriggerKind, UarBlock,
+    train, training_agent, Agent, CostReference, Credit, EnvSource, ModeSet, ModeSetKind, Rollout,
+    Script, Scripts, Selection, TrainConfig, TrainOptions, Trigger, TriggerConfig, TriggerKind,
+    UarBlock,
 };
 use adanav_eval::ReasoningMode;
 use common::{CorridorSet, MockModel};
@@ -134,7 +134,11 @@ fn replays_retrace_their_prefix_and_gains_are_the_difference_of_returns() {
             &[arms[0].outcome.clone(), arms[1].outcome.clone()],
             &cfg.reward,
         );
-        assert_eq!(*gain, returns[1] - returns[0], "rollout {pos}, decision {k}");
+        assert_eq!(
+            *gain,
+            returns[1] - returns[0],
+            "rollout {pos}, decision {k}"
+        );
         flips += (arms[0].record.steps != arms[1].record.steps) as usize;
     }
     assert!(flips > 0, "some branch must change the rollout");
@@ -144,7 +148,13 @@ fn replays_retrace_their_prefix_and_gains_are_the_difference_of_returns() {
 fn branch_credit_learns_to_reason_at_the_one_paying_state() {
     let cfg = config();
     let mut model = keyed_model();
-    let out = train(&mut model, &set("train", 40, 1), &cfg, TrainOptions::default()).unwrap();
+    let out = train(
+        &mut model,
+        &set("train", 40, 1),
+        &cfg,
+        TrainOptions::default(),
+    )
+    .unwrap();
     assert_eq!(out.logs.last().unwrap().lambda, 0.0);
     assert!(out.logs.iter().all(|l| l.branches > 0));
 
@@ -197,4 +207,3 @@ fn a_branch_run_needs_the_zero_reference() {
     let e = cfg.validate().unwrap_err().to_string();
     assert!(e.contains("train.reward.reference"), "{e}");
 }
-

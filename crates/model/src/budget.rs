@@ -54,7 +54,12 @@ where
     let mut calls = 0u64;
     let envs = (0..source.len()).map(|i| source.make(i).map(|e| (e, 0u64)));
     agent.run_stream(model, envs, batch.max(1), |_, r| {
-        calls += r.record.reasoning_calls.values().map(|&c| c as u64).sum::<u64>();
+        calls += r
+            .record
+            .reasoning_calls
+            .values()
+            .map(|&c| c as u64)
+            .sum::<u64>();
         Ok(())
     })?;
     Ok(calls as f64 / source.len().max(1) as f64)

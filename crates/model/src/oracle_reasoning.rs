@@ -438,3 +438,29 @@ impl NavModel for OracleReasoner {
         self.model.end(slots)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::ReasoningText;
+
+    #[test]
+    fn reasoning_text_parses_and_prints_back() {
+        for (s, want) in [
+            ("model", ReasoningText::Model),
+            ("oracle", ReasoningText::Oracle { corrupt: 0.0 }),
+            ("oracle:0.5", ReasoningText::Oracle { corrupt: 0.5 }),
+            ("oracle:1", ReasoningText::Oracle { corrupt: 1.0 }),
+        ] {
+            let got: ReasoningText = s.parse().unwrap();
+            assert_eq!(got, want, "{s}");
+            assert_eq!(got.to_string().parse::<ReasoningText>().unwrap(), want);
+        }
+        assert_eq!(ReasoningText::Oracle { corrupt: 0.0 }.to_string(), "oracle");
+        for bad in ["oracle:1.5", "oracle:-0.1", "oracle:x", "oracl", ""] {
+            let e = bad.parse::<ReasoningText>().unwrap_err();
+            assert!(e.contains("oracle:Q"), "{bad}: {e}");
+        }
+        assert!(!ReasoningText::Model.is_oracle());
+        assert!(ReasoningText::Oracle { corrupt: 1.0 }.is_oracle());
+    }
+}

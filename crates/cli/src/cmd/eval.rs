@@ -12,12 +12,12 @@ use clap::ValueEnum;
 
 use adanav::{Calibration, ModeSetKind, PriorConfig, TriggerKind};
 use adanav_eval::ReasoningMode;
+use adanav_model::budget::{calibrate_threshold, BudgetPoint};
 use adanav_model::embedded::GenerationConfig;
 use adanav_model::eval_run::StepThroughput;
 use adanav_model::eval_run::{
     run_eval, run_eval_in, write_throughput, EvalOptions, LearnedPolicy, Reasoning, Throughput,
 };
-use adanav_model::budget::{calibrate_threshold, BudgetPoint};
 use adanav_model::oracle_reasoning::{OracleEnvSource, OracleReasoner, ReasoningText};
 use adanav_model::SimEnvSource;
 use adanav_model::{OpenAiModel, ParserConfig};
@@ -169,8 +169,8 @@ where
             .episodes;
         episodes.truncate(args.budget_episodes);
         let n = episodes.len();
-        let source =
-            make_source(episodes, opts.sim).with_context(|| format!("loading {}", path.display()))?;
+        let source = make_source(episodes, opts.sim)
+            .with_context(|| format!("loading {}", path.display()))?;
         let spec = adanav_model::eval_run::AgentSpec {
             reasoning: opts.reasoning,
             modes: opts.modes.clone(),
@@ -344,7 +344,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let summary = match args.reasoning_text {
             ReasoningText::Model => {
                 apply_budget(&mut model, &mut opts, &args, SimEnvSource::new)?;
-                run_eval(&mut model, &opts, |line| eprintln!("{line}")).with_context(eval_context)?
+                run_eval(&mut model, &opts, |line| eprintln!("{line}"))
+                    .with_context(eval_context)?
             }
             ReasoningText::Oracle { corrupt } => {
                 eprintln!(

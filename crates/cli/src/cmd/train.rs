@@ -140,7 +140,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let loading = || format!("loading {}", args.episodes.display());
             match args.reasoning_text {
                 ReasoningText::Model => {
-                    let source = SimEnvSource::from_file(&args.episodes, sim).with_context(loading)?;
+                    let source =
+                        SimEnvSource::from_file(&args.episodes, sim).with_context(loading)?;
                     train_loop(&mut model, &source, &cfg, &args)
                 }
                 ReasoningText::Oracle { corrupt } => {
