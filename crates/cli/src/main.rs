@@ -198,7 +198,7 @@ mod committed_configs {
                 cfg.train
                     .validate()
                     .unwrap_or_else(|e| panic!("{what}: {e}"));
-            } else if name == "train.toml" {
+            } else if name == "train.toml" || name.starts_with("train-") {
                 let text = std::fs::read_to_string(&path).unwrap();
                 let cfg: adanav::TrainConfig =
                     toml::from_str(&text).unwrap_or_else(|e| panic!("{what}: {e}"));

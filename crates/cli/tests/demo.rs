@@ -355,9 +355,15 @@ fn demo_pipeline_writes_a_complete_report_and_resumes() {
     ];
     adanav(&train_args, root);
     let log = std::fs::read_to_string(root.join("branch/train_log.jsonl")).unwrap();
-    let lines: Vec<serde_json::Value> = log.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let lines: Vec<serde_json::Value> = log
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     assert_eq!(lines.len(), 2, "{log}");
-    assert!(lines.iter().all(|l| l["branches"].as_u64().unwrap() > 0), "{log}");
+    assert!(
+        lines.iter().all(|l| l["branches"].as_u64().unwrap() > 0),
+        "{log}"
+    );
     assert_eq!(
         std::fs::read_to_string(root.join("branch/reasoning_text.txt")).unwrap(),
         "oracle:0.5\n"
@@ -399,7 +405,15 @@ fn demo_pipeline_writes_a_complete_report_and_resumes() {
     assert_eq!(run["policy"]["threshold"], point["threshold"], "{run}");
     // A bad dial is refused naming the values.
     let bad = Command::new(env!("CARGO_BIN_EXE_adanav"))
-        .args(["eval", "--model", "embedded", "--reasoning-text", "oracle:2", "--out", "x"])
+        .args([
+            "eval",
+            "--model",
+            "embedded",
+            "--reasoning-text",
+            "oracle:2",
+            "--out",
+            "x",
+        ])
         .current_dir(root)
         .output()
         .unwrap();

@@ -175,20 +175,7 @@ fn branch_credit_learns_to_reason_at_the_one_paying_state() {
     let eval = set("eval", 40, 99);
     let jobs: Vec<(usize, u64)> = (0..40).map(|i| (i, 0)).collect();
     let rs = run_jobs(&mut model, &eval, &agent, &jobs);
-    let (mut hi, mut hi_reason, mut lo, mut lo_reason) = (0, 0, 0, 0);
-    for r in &rs {
-        for d in &r.decisions {
-            if d.draft_entropy.value > 0.6 {
-                hi += 1;
-                hi_reason += (d.index > 0) as usize;
-            } else {
-                lo += 1;
-                lo_reason += (d.index > 0) as usize;
-            }
-        }
-    }
-    let hi_rate = hi_reason as f64 / hi.max(1) as f64;
-    let lo_rate = lo_reason as f64 / lo.max(1) as f64;
+    let (hi_rate, hi, lo_rate, lo) = common::reasoning_rates(&rs);
     let summary = format!(
         "reasoning at the junction {hi_rate:.2} ({hi}), elsewhere {lo_rate:.2} ({lo}); last log {:?}",
         out.logs.last().unwrap()

@@ -137,20 +137,7 @@ fn training_learns_to_reason_at_high_entropy_steps() {
     let [ret_none, ret_always, ret_ada] = means.map(|m| m / n);
 
     // Where the trained policy reasons: by the draft entropy of each decision.
-    let (mut hi, mut hi_reason, mut lo, mut lo_reason) = (0, 0, 0, 0);
-    for r in &r_ada {
-        for d in &r.decisions {
-            if d.draft_entropy.value > 0.6 {
-                hi += 1;
-                hi_reason += (d.index > 0) as usize;
-            } else {
-                lo += 1;
-                lo_reason += (d.index > 0) as usize;
-            }
-        }
-    }
-    let hi_rate = hi_reason as f64 / hi.max(1) as f64;
-    let lo_rate = lo_reason as f64 / lo.max(1) as f64;
+    let (hi_rate, hi, lo_rate, lo) = common::reasoning_rates(&r_ada);
     let sr = |rs: &[Rollout]| rs.iter().filter(|r| r.outcome.success).count() as f64 / n;
     let summary = format!(
         "returns: none {ret_none:.3} always {ret_always:.3} adanav {ret_ada:.3}; SR none {:.2} \

@@ -166,6 +166,20 @@ pub struct EvalOptions {
     pub model_id: serde_json::Value,
 }
 
+impl EvalOptions {
+    /// The agent these options evaluate.
+    pub fn agent_spec(&self) -> AgentSpec {
+        AgentSpec {
+            reasoning: self.reasoning,
+            modes: self.modes.clone(),
+            policy: self.policy.clone(),
+            sim: self.sim,
+            parse_fallback: self.parse_fallback,
+            seed: self.seed,
+        }
+    }
+}
+
 /// File in the output directory naming what produced its records.
 pub const RUN_FILE: &str = "run.json";
 
@@ -748,17 +762,7 @@ where
         .collect();
     let skipped = selected.len() - todo.len();
     let source = make_source(todo, opts.sim)?;
-    let parts = AgentParts::new(
-        &AgentSpec {
-            reasoning: opts.reasoning,
-            modes: opts.modes.clone(),
-            policy: opts.policy.clone(),
-            sim: opts.sim,
-            parse_fallback: opts.parse_fallback,
-            seed: opts.seed,
-        },
-        model.feature_dims(),
-    )?;
+    let parts = AgentParts::new(&opts.agent_spec(), model.feature_dims())?;
     let agent = parts.agent();
     let t0 = Instant::now();
     let mut ran = 0;

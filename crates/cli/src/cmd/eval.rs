@@ -171,14 +171,7 @@ where
         let n = episodes.len();
         let source = make_source(episodes, opts.sim)
             .with_context(|| format!("loading {}", path.display()))?;
-        let spec = adanav_model::eval_run::AgentSpec {
-            reasoning: opts.reasoning,
-            modes: opts.modes.clone(),
-            policy: opts.policy.clone(),
-            sim: opts.sim,
-            parse_fallback: opts.parse_fallback,
-            seed: opts.seed,
-        };
+        let spec = opts.agent_spec();
         eprintln!("choosing the threshold for {budget} calls/episode on {n} {split} episodes");
         let p = calibrate_threshold(model, &spec, &source, budget, opts.batch, |l| {
             eprintln!("{l}")

@@ -294,3 +294,26 @@ impl NavModel for MockModel {
         Ok(())
     }
 }
+
+/// Where rollouts reasoned, by the draft entropy of each decision: (rate at high-entropy
+/// decisions (> 0.6 nats: the junctions), their count, rate elsewhere, their count).
+pub fn reasoning_rates(rollouts: &[adanav::Rollout]) -> (f64, usize, f64, usize) {
+    let (mut hi, mut hi_reason, mut lo, mut lo_reason) = (0, 0, 0, 0);
+    for r in rollouts {
+        for d in &r.decisions {
+            if d.draft_entropy.value > 0.6 {
+                hi += 1;
+                hi_reason += (d.index > 0) as usize;
+            } else {
+                lo += 1;
+                lo_reason += (d.index > 0) as usize;
+            }
+        }
+    }
+    (
+        hi_reason as f64 / hi.max(1) as f64,
+        hi,
+        lo_reason as f64 / lo.max(1) as f64,
+        lo,
+    )
+}
