@@ -68,7 +68,7 @@ use crate::mode::ModeSet;
 use crate::model::NavModel;
 use crate::reward::{group_advantages, group_returns};
 use crate::schedule::{entropy, lambda_at};
-use crate::trigger::Trigger;
+use crate::trigger::{threshold_index, Trigger};
 use crate::uar::{UarBlock, UarDims, UarInput};
 
 /// Name of the per-iteration log inside a run directory.
@@ -282,16 +282,7 @@ pub fn train_with(
             }
         }
         let rollouts: Vec<Rollout> = rollout(&agent, &jobs)?;
-        if rollouts.len() != jobs.len() {
-            return Err(CoreError::config(
-                "train.rollouts",
-                format!(
-                    "{} rollouts came back for {} jobs",
-                    rollouts.len(),
-                    jobs.len()
-                ),
-            ));
-        }
+        check_came_back("rollouts", rollouts.len(), jobs.len())?;
 
         let mut batch_returns = Vec::with_capacity(rollouts.len());
         let mut branches = Branches::default();
@@ -300,8 +291,7 @@ pub fn train_with(
             Credit::Group => group_step(cfg, &uar, &mut opt, &rollouts, &mut batch_returns)?,
             Credit::Branch => {
                 for chunk in rollouts.chunks(group) {
-                    let outcomes: Vec<_> = chunk.iter().map(|r| r.outcome.clone()).collect();
-                    batch_returns.extend(group_returns(&outcomes, &cfg.reward));
+                    batch_returns.extend(chunk_returns(chunk, cfg));
                 }
                 // ==== BRANCH (2'): replay sampled decisions both ways ====
                 branches = branch_rollouts(
@@ -377,8 +367,7 @@ fn group_step(
     // ==== RETURNS (Eq. 10-12) and GROUP ADVANTAGES, one group per episode ====
     let mut batch_advantages = Vec::with_capacity(rollouts.len());
     for chunk in rollouts.chunks(cfg.group_size) {
-        let outcomes: Vec<_> = chunk.iter().map(|r| r.outcome.clone()).collect();
-        let returns = group_returns(&outcomes, &cfg.reward);
+        let returns = chunk_returns(chunk, cfg);
         batch_advantages.extend(group_advantages(&returns, cfg.reward.advantage_eps));
         batch_returns.extend(returns);
     }
@@ -476,7 +465,12 @@ pub fn branch_rollouts(
         ks.sort_unstable();
         for k in ks {
             let prefix: Vec<usize> = r.decisions[..k].iter().map(|d| d.index).collect();
-            let mode = reasoning_output(r.decisions[k].p_final.as_deref(), modes.num_outputs());
+            // The most probable mode of p_final there (the only mode with one enabled).
+            let mode = r.decisions[k]
+                .p_final
+                .as_deref()
+                .filter(|p| p.len() == modes.num_outputs())
+                .map_or(1, |p| threshold_index(p, 0.0));
             for arm in [0, mode] {
                 let mut forced = prefix.clone();
                 forced.push(arm);
@@ -509,39 +503,29 @@ pub fn branch_rollouts(
         ..training_agent(cfg, modes, uar, lambda)
     };
     let replays = rollout(&agent, &replay_jobs)?;
-    if replays.len() != replay_jobs.len() {
-        return Err(CoreError::config(
-            "train.rollouts",
-            format!(
-                "{} replays came back for {} jobs",
-                replays.len(),
-                replay_jobs.len()
-            ),
-        ));
-    }
+    check_came_back("replays", replays.len(), replay_jobs.len())?;
     for pair in replays.chunks(2) {
-        let outcomes = [pair[0].outcome.clone(), pair[1].outcome.clone()];
-        let returns = group_returns(&outcomes, &cfg.reward);
+        let returns = chunk_returns(pair, cfg);
         branches.gains.push(returns[1] - returns[0]);
     }
     Ok(branches)
 }
 
-/// The reasoning output a branch takes: the most probable mode of p_final (the only mode
-/// with one enabled).
-fn reasoning_output(p_final: Option<&[f64]>, num_outputs: usize) -> usize {
-    match p_final {
-        Some(p) if p.len() == num_outputs && num_outputs > 2 => {
-            let mut best = 1;
-            for k in 2..num_outputs {
-                if p[k] > p[best] {
-                    best = k;
-                }
-            }
-            best
-        }
-        _ => 1,
+/// Eq. 12 returns of rollouts that form one group (of one episode).
+fn chunk_returns(chunk: &[Rollout], cfg: &TrainConfig) -> Vec<f64> {
+    let outcomes: Vec<_> = chunk.iter().map(|r| r.outcome.clone()).collect();
+    group_returns(&outcomes, &cfg.reward)
+}
+
+/// `rollout` must return one rollout per job, in order.
+fn check_came_back(what: &str, got: usize, jobs: usize) -> Result<()> {
+    if got == jobs {
+        return Ok(());
     }
+    Err(CoreError::config(
+        "train.rollouts",
+        format!("{got} {what} came back for {jobs} jobs"),
+    ))
 }
 
 /// One branched decision kept for the regression: its inputs, the reasoning output taken

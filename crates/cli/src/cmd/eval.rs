@@ -113,6 +113,13 @@ pub struct Args {
     pub budget_episodes: usize,
 }
 
+/// The R2R-style episodes file of `split` in a generated dataset directory.
+fn split_file(data: &Path, split: &str) -> PathBuf {
+    data.join("r2r")
+        .join(split)
+        .join(format!("{split}.json.gz"))
+}
+
 /// The file of a budget search in an output directory.
 pub const BUDGET_FILE: &str = "budget.json";
 
@@ -151,11 +158,7 @@ where
         p
     } else {
         let split = &args.budget_split;
-        let path = args
-            .data
-            .join("r2r")
-            .join(split)
-            .join(format!("{split}.json.gz"));
+        let path = split_file(&args.data, split);
         if !path.is_file() {
             bail!(
                 "--budget-split {split}: {} does not exist (generate the dataset with adanav \
@@ -286,12 +289,10 @@ pub fn text_model_id(model_id: serde_json::Value, text: ReasoningText) -> serde_
 
 /// Run the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let episodes = args.episodes.clone().unwrap_or_else(|| {
-        args.data
-            .join("r2r")
-            .join(&args.split)
-            .join(format!("{}.json.gz", args.split))
-    });
+    let episodes = args
+        .episodes
+        .clone()
+        .unwrap_or_else(|| split_file(&args.data, &args.split));
     if !episodes.is_file() {
         bail!(
             "{} does not exist: generate the dataset with `adanav generate --out {}` or pass --episodes",
