@@ -276,10 +276,8 @@ pub struct AgentEpisode {
     /// The model call to write into the next env step's record.
     pending: Option<ModelCall>,
     decision_steps: u32,
-    /// Forced output indices of the first decisions (a replay's [`Script`]).
-    forced: Vec<usize>,
-    /// The forced output of the decisions after them, if any.
-    forced_after: Option<usize>,
+    /// A replay's script (forced outputs), `None` for an ordinary rollout.
+    script: Option<Script>,
     clock: Instant,
 }
 
@@ -570,8 +568,7 @@ impl Agent<'_> {
             queue: VecDeque::new(),
             pending: None,
             decision_steps: 0,
-            forced: script.map(|s| s.forced.clone()).unwrap_or_default(),
-            forced_after: script.and_then(|s| s.after),
+            script: script.cloned(),
             clock: Instant::now(),
         })
     }
@@ -666,11 +663,10 @@ impl Agent<'_> {
             )?;
             // A replay's forced prefix: the trigger still drew (its random stream stays in
             // step with the original rollout's); only the outcome is replaced.
-            let forced = match r.forced.get(r.decision_steps as usize) {
-                Some(&f) => Some(f),
-                None if !r.forced.is_empty() => r.forced_after,
-                None => None,
-            };
+            let forced = r
+                .script
+                .as_ref()
+                .and_then(|s| s.forced.get(r.decision_steps as usize).copied().or(s.after));
             if let Some(forced) = forced {
                 if forced >= n_out {
                     return Err(CoreError::config(
