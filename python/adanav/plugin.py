@@ -275,13 +275,18 @@ def read_toml(path):
 
 def evaluate_embedded(episodes, out, checkpoint=None, gt=None, reasoning="none", uar=None,
                       calibration=None, modes=None, limit=None, batch=8, resume=False, seed=0,
-                      instruction_spans=True):
+                      instruction_spans=True, reasoning_text="model"):
     """``adanav eval --model embedded`` in this process, with the CLI's default pairing
     (the compiled-in models/vla-phase10, ``modes="summary"``, instruction-span decoding)
-    unless told otherwise. Returns the summary (with ``throughput``)."""
+    unless told otherwise. Returns the summary (with ``throughput``).
+
+    ``reasoning_text``: ``"model"`` (the model's own texts), ``"oracle"`` (the oracle's:
+    privileged ground truth, a reasoner of known value; the run's ``run.json`` says so) or
+    ``"oracle:Q"`` (each call's text the model's own with probability Q)."""
     return json.loads(_native.evaluate_embedded(
         os.fspath(episodes), os.fspath(out), _path(checkpoint), _path(gt), reasoning,
-        _path(uar), _path(calibration), modes, limit, batch, resume, seed, instruction_spans))
+        _path(uar), _path(calibration), modes, limit, batch, resume, seed, instruction_spans,
+        reasoning_text))
 
 
 def action_entropy(logprobs=None, vocab_size=None, probs=None, logits=None, bound="lower"):

@@ -6,8 +6,10 @@ use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
 use adanav_model::embedded::EmbeddedModel;
-use adanav_model::eval_run::{run_eval, EvalOptions, StepThroughput};
+use adanav_model::eval_run::{run_eval, run_eval_in, EvalOptions, StepThroughput};
+use adanav_model::oracle_reasoning::{OracleEnvSource, OracleReasoner, ReasoningText};
 use adanav_model::parse::ParserConfig;
+use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
 use crate::err;
@@ -86,7 +88,7 @@ pub(crate) fn load(checkpoint: Option<PathBuf>) -> PyResult<EmbeddedModel> {
 /// records.jsonl, run.json, metrics.json and throughput.json in `out`. Returns the
 /// summary as JSON text.
 #[pyfunction]
-#[pyo3(signature = (episodes, out, checkpoint=None, gt=None, reasoning="none", uar=None, calibration=None, modes=None, limit=None, batch=8, resume=false, seed=0, instruction_spans=true))]
+#[pyo3(signature = (episodes, out, checkpoint=None, gt=None, reasoning="none", uar=None, calibration=None, modes=None, limit=None, batch=8, resume=false, seed=0, instruction_spans=true, reasoning_text="model"))]
 #[allow(clippy::too_many_arguments)]
 fn evaluate_embedded(
     py: Python<'_>,
@@ -103,7 +105,11 @@ fn evaluate_embedded(
     resume: bool,
     seed: u64,
     instruction_spans: bool,
+    reasoning_text: &str,
 ) -> PyResult<String> {
+    let text: ReasoningText = reasoning_text
+        .parse()
+        .map_err(|e| PyValueError::new_err(format!("reasoning_text: {e}")))?;
     let mut model = load(checkpoint)?;
     // The CLI's default pairing: the summary mode and instruction-span decoding.
     model.set_generation(adanav_model::embedded::GenerationConfig {
@@ -132,9 +138,21 @@ fn evaluate_embedded(
         policy,
         model_id: model.identity().map_err(err)?,
     };
-    let summary = py
-        .allow_threads(|| run_eval(&mut model, &opts, |line| eprintln!("{line}")))
-        .map_err(err)?;
+    let progress = |line: &str| eprintln!("{line}");
+    let summary = match text {
+        ReasoningText::Model => py.allow_threads(|| run_eval(&mut model, &opts, progress)),
+        ReasoningText::Oracle { corrupt } => {
+            // The oracle's texts are privileged ground truth: the run identity says so, as
+            // `adanav eval --reasoning-text` does.
+            let opts = EvalOptions {
+                model_id: text.mark_model_id(opts.model_id.clone()),
+                ..opts.clone()
+            };
+            let mut oracle = OracleReasoner::with_corruption(&mut model, corrupt);
+            py.allow_threads(|| run_eval_in(&mut oracle, &opts, progress, OracleEnvSource::new))
+        }
+    }
+    .map_err(err)?;
     let records = adanav_model::eval_run::read_records(&out.join("records.jsonl")).map_err(err)?;
     let mut t = StepThroughput::from_records(&records, summary.wall_s);
     t.slot_occupancy = Some(summary.slot_occupancy);

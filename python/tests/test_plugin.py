@@ -195,3 +195,17 @@ def test_train_then_evaluate_with_the_trained_block(val, train_split, tmp_path):
     assert len(trig.last_p_final) == 4 and sum(trig.last_p_final) == pytest.approx(1.0)
     with pytest.raises(adanav.AdanavError, match="obs_feature"):
         trig.decide(0.9)
+
+
+def test_embedded_eval_with_the_oracles_texts_is_marked(val, tmp_path):
+    """A reasoner of known value from Python: the oracle's texts enter the embedded model's
+    context and the run says so; a bad dial is refused naming the values."""
+    episodes, _ = val
+    out = tmp_path / "oracle"
+    s = adanav.evaluate_embedded(episodes, out, reasoning="every-2", limit=2, batch=2,
+                                 reasoning_text="oracle:0.5")
+    assert s["ran"] == 2
+    run = json.loads((out / "run.json").read_text())
+    assert run["model"]["reasoning_text"] == "oracle:0.5"
+    with pytest.raises(ValueError, match="oracle:Q"):
+        adanav.evaluate_embedded(episodes, tmp_path / "bad", limit=1, reasoning_text="oracle:2")

@@ -72,6 +72,10 @@ modes = false
 data_scales = [0.5]
 prior_units = true
 cross_dataset_episodes = 2
+[ablate.frontier]
+intervals = [2, 5]
+budgets = [1.0]
+budget_episodes = 2
 "#;
 
 #[test]
@@ -310,6 +314,7 @@ fn demo_pipeline_writes_a_complete_report_and_resumes() {
         "prior_units",
         "data_scale",
         "cross_dataset",
+        "frontier",
     ] {
         let t = tables
             .iter()
@@ -328,6 +333,40 @@ fn demo_pipeline_writes_a_complete_report_and_resumes() {
         .map(|r| r["name"].as_str().unwrap())
         .collect();
     assert_eq!(names, ["data_1", "data_2"]);
+    // The frontier: the intervals (interval-5 is the main table's), always, the prior,
+    // AdaNav at its argmax and at the budget, the random trigger at that row's rate, with
+    // the budget's threshold chosen on val_seen and the plot drawn.
+    let frontier = tables.iter().find(|t| t["id"] == "frontier").unwrap();
+    let names: Vec<&str> = frontier["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["name"].as_str().unwrap())
+        .collect();
+    for want in [
+        "base",
+        "interval-2",
+        "interval-5",
+        "always",
+        "random-b1",
+        "w/o RL",
+        "AdaNav-b1",
+        "AdaNav",
+    ] {
+        assert!(names.contains(&want), "frontier rows {names:?} lack {want}");
+    }
+    let budget: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(report.join("eval/AdaNav-b1/budget.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(budget["episodes"], 2, "{budget}");
+    assert_eq!(budget["probes"].as_array().unwrap().len(), 10, "{budget}");
+    assert!(report.join("plots/frontier.png").is_file());
+    assert!(json["plots"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|p| p["file"] == "plots/frontier.png"));
     // sigma 0.75 spreads is the main run's: reused, not trained again.
     assert!(!report.join("train/sigma0.75").exists());
     assert!(report.join("train/sigma1.5").exists() && report.join("train/prior_nats").exists());
@@ -419,6 +458,65 @@ fn demo_pipeline_writes_a_complete_report_and_resumes() {
         .unwrap();
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("oracle:Q"));
+
+    // The study with a reasoner of known value: trained and evaluated with the oracle's
+    // texts, every run marked so, the report's title saying it.
+    adanav(
+        &[
+            "demo",
+            "--config",
+            "demo.toml",
+            "--out",
+            "oracle_report",
+            "--retrain",
+            "--reasoning-text",
+            "oracle:0.5",
+        ],
+        root,
+    );
+    let oracle = root.join("oracle_report");
+    assert_eq!(
+        std::fs::read_to_string(oracle.join("train/main/reasoning_text.txt")).unwrap(),
+        "oracle:0.5\n"
+    );
+    let run: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(oracle.join("eval/always/run.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(run["model"]["reasoning_text"], "oracle:0.5", "{run}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(oracle.join("results.json")).unwrap())
+            .unwrap();
+    assert!(
+        json["title"]
+            .as_str()
+            .unwrap()
+            .contains("privileged ground truth"),
+        "{}",
+        json["title"]
+    );
+    assert_eq!(json["config"]["study"]["reasoning_text"], "oracle:0.5");
+    // The base row reasons with no text: oracle or not, it takes the same steps.
+    let base = |d: &Path| -> Vec<Vec<(f64, f64, f64)>> {
+        std::fs::read_to_string(d.join("eval/base/records.jsonl"))
+            .unwrap()
+            .lines()
+            .map(|l| {
+                let r: serde_json::Value = serde_json::from_str(l).unwrap();
+                r["steps"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|s| {
+                        let p = &s["position"];
+                        let f = |i: usize| p[i].as_f64().unwrap();
+                        (f(0), f(2), s["heading"].as_f64().unwrap())
+                    })
+                    .collect()
+            })
+            .collect()
+    };
+    assert_eq!(base(&oracle), base(&report));
 }
 
 /// Two iterations of branch credit on the toy pipeline's checkpoint.

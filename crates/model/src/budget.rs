@@ -20,7 +20,7 @@ use crate::eval_run::{AgentParts, AgentSpec, EvalRunError};
 const LOGIT_RANGE: f64 = 16.0;
 
 /// Probes of the bisection.
-const PROBES: usize = 10;
+pub const PROBES: usize = 10;
 
 /// What the search found.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

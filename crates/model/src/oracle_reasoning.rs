@@ -23,6 +23,7 @@
 //! ([`progress_index`]) advances at every env step here, at every decision there; both are
 //! monotone with the same 3-point window.
 
+use std::borrow::BorrowMut;
 use std::fmt;
 use std::str::FromStr;
 use std::sync::Arc;
@@ -45,6 +46,10 @@ use crate::embedded::trajectory::{desired_heading, TrajectoryConfig};
 use crate::embedded::EmbeddedModel;
 use crate::sim_env::{RgbFrame, SimEnv, SimEnvConfig, SimEnvSource};
 
+/// The file in a training run directory that names the reasoning texts its rollouts used
+/// when they were not the model's own (e.g. `oracle:0.5`).
+pub const REASONING_TEXT_FILE: &str = "reasoning_text.txt";
+
 /// Whose reasoning text enters the context: `model` (generated, the default), `oracle`
 /// (privileged ground truth) or `oracle:q` (the oracle's, replaced by the model's own with
 /// probability q per call).
@@ -65,6 +70,19 @@ impl ReasoningText {
     /// Whether the oracle (privileged ground truth) writes any text.
     pub fn is_oracle(&self) -> bool {
         matches!(self, ReasoningText::Oracle { .. })
+    }
+
+    /// The identity of a run whose model is `model_id` and whose texts are these: the
+    /// oracle's runs are marked (`{"model": .., "reasoning_text": "oracle:Q"}`), so their
+    /// records never pass for the model's own.
+    pub fn mark_model_id(&self, model_id: serde_json::Value) -> serde_json::Value {
+        match self {
+            ReasoningText::Model => model_id,
+            other => serde_json::json!({
+                "model": model_id,
+                "reasoning_text": other.to_string(),
+            }),
+        }
     }
 }
 
@@ -93,6 +111,20 @@ impl FromStr for ReasoningText {
                 Ok(ReasoningText::Oracle { corrupt: q })
             }
         }
+    }
+}
+
+// In config files (a study's `reasoning_text`): the same words as the flag.
+impl serde::Serialize for ReasoningText {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&self.to_string())
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for ReasoningText {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let text = String::deserialize(d)?;
+        text.parse().map_err(serde::de::Error::custom)
     }
 }
 
@@ -281,10 +313,11 @@ impl EnvSource for OracleEnvSource {
     }
 }
 
-/// The embedded model with the oracle's reasoning texts in place of its own.
+/// The embedded model with the oracle's reasoning texts in place of its own; `B` is the
+/// model or a borrow of it (a study lends its model for one run).
 #[derive(Debug)]
-pub struct OracleReasoner {
-    model: EmbeddedModel,
+pub struct OracleReasoner<B = EmbeddedModel> {
+    model: B,
     /// Per slot: where the slot's newest observation was taken.
     latest: Vec<Option<OracleAt>>,
     /// Probability that a call's text is the model's own.
@@ -293,15 +326,15 @@ pub struct OracleReasoner {
     coins: Vec<ChaCha8Rng>,
 }
 
-impl OracleReasoner {
+impl<B: BorrowMut<EmbeddedModel>> OracleReasoner<B> {
     /// Wraps `model`: every call's text is the oracle's.
-    pub fn new(model: EmbeddedModel) -> OracleReasoner {
+    pub fn new(model: B) -> OracleReasoner<B> {
         OracleReasoner::with_corruption(model, 0.0)
     }
 
     /// Wraps `model`: each call's text is the model's own with probability `corrupt`
     /// (clamped to [0, 1]), else the oracle's.
-    pub fn with_corruption(model: EmbeddedModel, corrupt: f64) -> OracleReasoner {
+    pub fn with_corruption(model: B, corrupt: f64) -> OracleReasoner<B> {
         OracleReasoner {
             model,
             latest: Vec::new(),
@@ -312,7 +345,11 @@ impl OracleReasoner {
 
     /// The wrapped model.
     pub fn inner(&self) -> &EmbeddedModel {
-        &self.model
+        self.model.borrow()
+    }
+
+    fn model(&mut self) -> &mut EmbeddedModel {
+        self.model.borrow_mut()
     }
 
     fn keep(&mut self, slot: usize, at: &OracleAt) {
@@ -340,15 +377,15 @@ impl OracleReasoner {
     }
 }
 
-impl NavModel for OracleReasoner {
+impl<B: BorrowMut<EmbeddedModel>> NavModel for OracleReasoner<B> {
     type Obs = OracleObs;
 
     fn feature_dims(&self) -> FeatureDims {
-        self.model.feature_dims()
+        self.inner().feature_dims()
     }
 
     fn begin(&mut self, slot: usize, episode: &EpisodeStart) -> adanav::Result<()> {
-        self.model.begin(slot, episode)?;
+        self.model().begin(slot, episode)?;
         if self.latest.len() <= slot {
             self.latest.resize(slot + 1, None);
         }
@@ -365,7 +402,7 @@ impl NavModel for OracleReasoner {
 
     fn act(&mut self, requests: &[ActRequest<'_, OracleObs>]) -> adanav::Result<Vec<ActOutput>> {
         let inner = self.keep_all(requests);
-        self.model.act(&inner)
+        self.model().act(&inner)
     }
 
     fn reason(&mut self, requests: &[ReasonRequest]) -> adanav::Result<Vec<ReasonOutput>> {
@@ -387,7 +424,7 @@ impl NavModel for OracleReasoner {
         let mut generated = if own_requests.is_empty() {
             Vec::new()
         } else {
-            self.model.reason(&own_requests)?
+            self.model().reason(&own_requests)?
         }
         .into_iter();
         requests
@@ -412,7 +449,7 @@ impl NavModel for OracleReasoner {
                     })?;
                 let text = at.texts()?.get(r.mode).to_string();
                 let tokens = self
-                    .model
+                    .model()
                     .insert_reasoning(r.slot, r.mode, &text)
                     .map_err(|e| e.into_core("reason", &format!("slot {}", r.slot)))?;
                 Ok(ReasonOutput {
@@ -426,16 +463,16 @@ impl NavModel for OracleReasoner {
 
     fn observe(&mut self, slot: usize, obs: &OracleObs) -> adanav::Result<()> {
         self.keep(slot, &obs.oracle);
-        self.model.observe(slot, &obs.rgb)
+        self.model().observe(slot, &obs.rgb)
     }
 
     fn observe_all(&mut self, requests: &[ActRequest<'_, OracleObs>]) -> adanav::Result<()> {
         let inner = self.keep_all(requests);
-        self.model.observe_all(&inner)
+        self.model().observe_all(&inner)
     }
 
     fn end(&mut self, slots: &[usize]) -> adanav::Result<()> {
-        self.model.end(slots)
+        self.model().end(slots)
     }
 }
 

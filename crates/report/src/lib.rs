@@ -26,8 +26,8 @@ pub use error::{ReportError, Result};
 pub use gif::{episode_gif, GifEpisode, GifOptions};
 pub use markdown::{render_md, write_results_md, RESULTS_MD};
 pub use plots::{
-    plot_curve, plot_entropy_by_step, plot_hard_share, plot_mode_by_step, plot_reasoning_histogram,
-    CurvePoint,
+    plot_curve, plot_entropy_by_step, plot_frontier, plot_hard_share, plot_mode_by_step,
+    plot_reasoning_histogram, CurvePoint, FrontierSeries,
 };
 pub use results::{
     read_results_json, write_results_json, Comparison, DeltaOf, Metric, PairedRow, PlotRef,

@@ -10,6 +10,9 @@
 //! - [`plot_hard_share`]: Table 4 as a curve (share of triggers in hard episodes by step,
 //!   from step 1 on as in the paper, with Wilson 95 % error bars, the overall share with its
 //!   Wilson band and the chance level as horizontal lines).
+//! - [`plot_frontier`]: SR against reasoning calls per episode for every trigger family
+//!   (fixed intervals, random, the prior, AdaNav at its budgets), each point with its 95 %
+//!   interval, and the base as a band.
 //!
 //! Drawn with plotters into an in-memory RGB buffer (text in the shipped font), encoded as
 //! PNG with `image` and written atomically; the same input gives the same bytes. Empty
@@ -281,6 +284,127 @@ pub fn plot_curve(
     })
 }
 
+/// One trigger family of [`plot_frontier`]: its operating points (x = reasoning calls per
+/// episode, y = SR in %, with its interval), joined by a line when `joined`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrontierSeries {
+    /// Legend text (e.g. "fixed interval", "AdaNav at a budget").
+    pub label: String,
+    /// Its points, in the order they are joined.
+    pub points: Vec<CurvePoint>,
+    /// Join the points with a line (a family swept along one knob).
+    pub joined: bool,
+}
+
+/// Colours of the frontier's series, in order.
+const SERIES_RGB: [RGBColor; 6] = [
+    RGBColor(0, 128, 128),
+    RGBColor(30, 120, 200),
+    RGBColor(220, 70, 40),
+    RGBColor(50, 160, 80),
+    RGBColor(150, 80, 170),
+    RGBColor(230, 150, 30),
+];
+
+/// The SR-versus-calls frontier: each series' operating points with their 95 % intervals
+/// on a log axis of reasoning calls per episode (the fixed intervals span about two
+/// decades), and the base without reasoning (`base`: SR %, lower and upper bound) as a
+/// horizontal line with its band. A trigger that reasons at the right moments lies above
+/// the fixed intervals at the same number of calls.
+pub fn plot_frontier(
+    path: &Path,
+    title: &str,
+    series: &[FrontierSeries],
+    base: Option<(f64, f64, f64)>,
+    note: &str,
+) -> Result<()> {
+    render_png(path, |root| {
+        let pts: Vec<&CurvePoint> = series
+            .iter()
+            .flat_map(|s| &s.points)
+            .filter(|p| p.x > 0.0 && p.y.is_finite())
+            .collect();
+        if pts.is_empty() {
+            return no_data(root, title, "no operating point with reasoning calls");
+        }
+        let area = with_note(root, note)?;
+        let x_min = pts.iter().map(|p| p.x).fold(f64::INFINITY, f64::min) / 1.5;
+        let x_max = pts.iter().map(|p| p.x).fold(0.0, f64::max) * 1.5;
+        let ys = pts
+            .iter()
+            .flat_map(|p| [p.lo, p.hi])
+            .chain(base.into_iter().flat_map(|b| [b.1, b.2]));
+        let (y_lo, y_hi) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| {
+            (a.min(y), b.max(y))
+        });
+        let pad = ((y_hi - y_lo) * 0.1).max(1.0);
+        let mut chart = ChartBuilder::on(&area)
+            .caption(title, (FAMILY, 22))
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(60)
+            .build_cartesian_2d(
+                (x_min.min(0.5)..x_max.max(2.0)).log_scale(),
+                (y_lo - pad).max(0.0)..(y_hi + pad).min(100.0),
+            )?;
+        chart
+            .configure_mesh()
+            .x_desc("reasoning calls per episode (log scale)")
+            .y_desc("SR (%)")
+            .axis_desc_style((FAMILY, 16))
+            .label_style((FAMILY, 13))
+            .draw()?;
+        let (x0, x1) = (x_min.min(0.5), x_max.max(2.0));
+        if let Some((y, lo, hi)) = base {
+            chart.draw_series(std::iter::once(Polygon::new(
+                vec![(x0, lo), (x1, lo), (x1, hi), (x0, hi)],
+                NOTE_RGB.mix(0.12).filled(),
+            )))?;
+            chart
+                .draw_series(DashedLineSeries::new(
+                    vec![(x0, y), (x1, y)],
+                    6,
+                    4,
+                    NOTE_RGB.stroke_width(2),
+                ))?
+                .label("base, no reasoning (95 % band)")
+                .legend(legend_line(NOTE_RGB));
+        }
+        for (k, s) in series.iter().enumerate() {
+            let c = SERIES_RGB[k % SERIES_RGB.len()];
+            let own: Vec<(f64, f64)> = s
+                .points
+                .iter()
+                .filter(|p| p.x > 0.0 && p.y.is_finite())
+                .map(|p| (p.x, p.y))
+                .collect();
+            if own.is_empty() {
+                continue;
+            }
+            for p in s.points.iter().filter(|p| p.x > 0.0) {
+                chart.draw_series(std::iter::once(PathElement::new(
+                    vec![(p.x, p.lo), (p.x, p.hi)],
+                    c.stroke_width(1),
+                )))?;
+            }
+            let drawn = if s.joined {
+                chart.draw_series(LineSeries::new(own, c.stroke_width(2)).point_size(4))?
+            } else {
+                chart.draw_series(own.into_iter().map(|p| Circle::new(p, 5, c.filled())))?
+            };
+            drawn.label(s.label.clone()).legend(legend_box(c));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font((FAMILY, 14))
+            .draw()?;
+        Ok(())
+    })
+}
+
 /// Fig. 4a: episodes by number of reasoning calls in the trajectory (`hist` as returned by
 /// [`reasoning_steps_histogram`](crate::analytics::reasoning_steps_histogram)).
 pub fn plot_reasoning_histogram(path: &Path, hist: &[(u32, usize)]) -> Result<()> {
@@ -519,6 +643,60 @@ mod tests {
             .pixels()
             .filter(|p| p.0 == [c.0, c.1, c.2])
             .count()
+    }
+
+    #[test]
+    fn frontier_plot_draws_every_series_and_the_base_and_repeats_bytes() {
+        let dir = tempfile::tempdir().unwrap();
+        let pt = |x: f64, y: f64| CurvePoint {
+            x,
+            y,
+            lo: y - 3.0,
+            hi: y + 3.0,
+        };
+        let series = vec![
+            FrontierSeries {
+                label: "fixed interval".into(),
+                points: vec![pt(1.0, 45.0), pt(2.0, 50.0), pt(4.0, 52.0), pt(30.0, 54.0)],
+                joined: true,
+            },
+            FrontierSeries {
+                label: "AdaNav at a budget".into(),
+                points: vec![pt(1.2, 44.0), pt(2.1, 46.0)],
+                joined: true,
+            },
+            FrontierSeries {
+                label: "prior".into(),
+                points: vec![pt(3.0, 43.0)],
+                joined: false,
+            },
+        ];
+        let p = dir.path().join("frontier.png");
+        plot_frontier(&p, "frontier", &series, Some((42.0, 39.0, 45.0)), "note").unwrap();
+        let img = decode(&p);
+        for c in &SERIES_RGB[..3] {
+            assert!(coloured(&img, *c) > 30, "{c:?}");
+        }
+        assert!(coloured(&img, NOTE_RGB) > 30);
+        let again = dir.path().join("again.png");
+        plot_frontier(
+            &again,
+            "frontier",
+            &series,
+            Some((42.0, 39.0, 45.0)),
+            "note",
+        )
+        .unwrap();
+        assert_eq!(std::fs::read(&again).unwrap(), std::fs::read(&p).unwrap());
+        // Only points at zero calls: a plot that says so, not an error.
+        let none = vec![FrontierSeries {
+            label: "base".into(),
+            points: vec![pt(0.0, 42.0)],
+            joined: false,
+        }];
+        let q = dir.path().join("empty.png");
+        plot_frontier(&q, "frontier", &none, None, "").unwrap();
+        assert_eq!(coloured(&decode(&q), SERIES_RGB[0]), 0);
     }
 
     #[test]

@@ -9,7 +9,10 @@
 //! - the data-scale study (the paper's 1K / 2K / 3K training episodes): arms trained on
 //!   fractions of the training mix;
 //! - Table 2: zero-shot cross-dataset: a UAR block trained on R2R-style instructions only,
-//!   evaluated on RxR-style val_unseen (base and AdaNav).
+//!   evaluated on RxR-style val_unseen (base and AdaNav);
+//! - the SR-versus-calls frontier: fixed intervals, random, the prior and AdaNav at calls
+//!   budgets against the interval of matched calls, with a plot
+//!   ([`crate::study::frontier`]).
 //!
 //! Every row is paired against the base on the same episodes (McNemar, bootstrap).
 //!
@@ -400,10 +403,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         rows,
     });
 
+    // The SR-versus-calls frontier.
+    let mut plots = Vec::new();
+    if study.cfg.ablate.frontier.enabled() {
+        let (t, p) = crate::study::frontier::run_frontier(&mut study, &main)?;
+        tables.push(t);
+        plots.push(p);
+    }
+
     let mut report = adanav_report::read_results_json(&study.dir)
         .context("reading the report written by the main study")?;
     for t in tables {
         report.upsert_table(t);
+    }
+    for p in plots {
+        report.upsert_plot(p);
     }
     if let Some(obj) = report.config.as_object_mut() {
         obj.insert("stage_wall_s".into(), serde_json::to_value(&study.timings)?);

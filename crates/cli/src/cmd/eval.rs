@@ -275,18 +275,6 @@ pub fn parse_reasoning_text(s: &str) -> Result<ReasoningText, String> {
     s.parse()
 }
 
-/// The model id of a run whose texts come from `text` (the oracle's runs are marked, so
-/// their records never pass for the model's).
-pub fn text_model_id(model_id: serde_json::Value, text: ReasoningText) -> serde_json::Value {
-    match text {
-        ReasoningText::Model => model_id,
-        other => serde_json::json!({
-            "model": model_id,
-            "reasoning_text": other.to_string(),
-        }),
-    }
-}
-
 /// Run the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let episodes = args
@@ -351,7 +339,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         String::new()
                     }
                 );
-                opts.model_id = text_model_id(opts.model_id, args.reasoning_text);
+                opts.model_id = args.reasoning_text.mark_model_id(opts.model_id);
                 let mut oracle = OracleReasoner::with_corruption(model, corrupt);
                 apply_budget(&mut oracle, &mut opts, &args, OracleEnvSource::new)?;
                 run_eval_in(

@@ -14,7 +14,9 @@ use anyhow::{bail, Context};
 use adanav::calibrate::CALIBRATION_FILE;
 use adanav::checkpoint::CHECKPOINT_FILE;
 use adanav::{train, Calibration, TrainConfig, TrainOptions};
-use adanav_model::oracle_reasoning::{OracleEnvSource, OracleReasoner, ReasoningText};
+use adanav_model::oracle_reasoning::{
+    OracleEnvSource, OracleReasoner, ReasoningText, REASONING_TEXT_FILE,
+};
 use adanav_model::{OpenAiModel, SimEnvSource};
 
 use adanav_model::embedded::GenerationConfig;
@@ -152,7 +154,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     // Recorded beside the block: its rollouts did not reason with the model's
                     // own texts.
                     std::fs::write(
-                        args.out.join("reasoning_text.txt"),
+                        args.out.join(REASONING_TEXT_FILE),
                         format!("{}\n", args.reasoning_text),
                     )
                     .with_context(|| format!("writing into {}", args.out.display()))?;

@@ -48,7 +48,8 @@ pub struct MainRun {
     pub train_dir: PathBuf,
 }
 
-fn evaluated(
+/// Runs (or reuses) variant `name` on the study's val_unseen episodes and summarises it.
+pub fn evaluated(
     study: &mut Study,
     name: &str,
     description: &str,
@@ -422,8 +423,16 @@ pub fn write_main_report(study: &mut Study, main: &MainRun) -> anyhow::Result<()
     )? {
         plots.push(p);
     }
+    let title = match study.cfg.reasoning_text {
+        t if t.is_oracle() => format!(
+            "AdaNav study (embedded model, procedural houses) — reasoning with the oracle's \
+             texts (`{t}`): privileged ground truth, a reasoner of known value, not a result of \
+             the model"
+        ),
+        _ => "AdaNav study (embedded model, procedural houses)".to_string(),
+    };
     let mut report = adanav_report::read_results_json(&dir).unwrap_or(StudyReport {
-        title: "AdaNav study (embedded model, procedural houses)".into(),
+        title: title.clone(),
         seed: study.cfg.seed,
         config: serde_json::Value::Null,
         dataset: study.cfg.data.display().to_string(),
@@ -431,6 +440,7 @@ pub fn write_main_report(study: &mut Study, main: &MainRun) -> anyhow::Result<()
         tables: Vec::new(),
         plots: Vec::new(),
     });
+    report.title = title;
     report.config = serde_json::json!({
         "study": study.cfg,
         "tau0": main.tau0,

@@ -15,6 +15,7 @@
 //! Layout of the study directory: `study.json` (the resolved config; a resumed study must
 //! use the same), `calibration/`, `train/<arm>/`, `eval/<variant>/`, the report files.
 
+pub mod frontier;
 pub mod main_table;
 
 use std::collections::HashMap;
@@ -31,8 +32,12 @@ use adanav::{
     TrainConfig, TrainOptions, TriggerKind,
 };
 use adanav_eval::EpisodeRecord;
+use adanav_model::budget::{calibrate_threshold, BudgetPoint};
 use adanav_model::embedded::{EmbeddedModel, GenerationConfig};
-use adanav_model::eval_run::{read_records, run_eval, EvalOptions, LearnedPolicy, Reasoning};
+use adanav_model::eval_run::{read_records, run_eval_in, EvalOptions, LearnedPolicy, Reasoning};
+use adanav_model::oracle_reasoning::{
+    OracleEnvSource, OracleReasoner, ReasoningText, REASONING_TEXT_FILE,
+};
 use adanav_model::{ParserConfig, SimEnvSource};
 
 /// The held-out learning curve of a training arm, one JSON line per point.
@@ -157,6 +162,12 @@ pub struct StudyConfig {
     /// ones at this config's size; `uar = "train"` in a config trains them.
     #[serde(with = "uar_source")]
     pub uar: Option<PathBuf>,
+    /// Whose reasoning texts every run of the study reasons with, in training and in
+    /// evaluation: `model` (its own, the default), `oracle` or `oracle:Q` (the oracle's,
+    /// each call's replaced by the model's own with probability Q). The oracle's texts are
+    /// privileged ground truth: a reasoner of known value to test a trigger with, never a
+    /// result of the model; the report says so in its title.
+    pub reasoning_text: ReasoningText,
     /// What `adanav ablate` sweeps.
     pub ablate: AblateConfig,
 }
@@ -206,6 +217,40 @@ pub struct AblateConfig {
     /// Compare the prior in nats (the paper's delta 0.2, sigma 0.15) with the main arm's
     /// units (default true).
     pub prior_units: bool,
+    /// The SR-versus-calls frontier.
+    pub frontier: FrontierConfig,
+}
+
+/// The operating points of the frontier table: fixed intervals, AdaNav (the main arm's
+/// block) at calls budgets and at its argmax, random triggers at AdaNav's rates, the prior
+/// and always, every one on the same val_unseen episodes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FrontierConfig {
+    /// N of the interval-N rows, decision steps (default [2, 5, 10, 20, 40]).
+    pub intervals: Vec<u32>,
+    /// Calls per episode of AdaNav's budget rows (default [1, 2, 3, 5]); each threshold is
+    /// chosen on val_seen (`adanav_model::budget`), never on the test split.
+    pub budgets: Vec<f64>,
+    /// val_seen episodes each budget's threshold is chosen on (default 150).
+    pub budget_episodes: usize,
+}
+
+impl Default for FrontierConfig {
+    fn default() -> Self {
+        FrontierConfig {
+            intervals: vec![2, 5, 10, 20, 40],
+            budgets: vec![1.0, 2.0, 3.0, 5.0],
+            budget_episodes: 150,
+        }
+    }
+}
+
+impl FrontierConfig {
+    /// Whether there is anything to run (both lists empty: no frontier table).
+    pub fn enabled(&self) -> bool {
+        !(self.intervals.is_empty() && self.budgets.is_empty())
+    }
 }
 
 impl Default for AblateConfig {
@@ -220,6 +265,7 @@ impl Default for AblateConfig {
             cross_dataset_episodes: 0,
             data_scales: vec![1.0 / 3.0, 2.0 / 3.0],
             prior_units: true,
+            frontier: FrontierConfig::default(),
         }
     }
 }
@@ -253,6 +299,7 @@ impl Default for StudyConfig {
             gif_max_frames: 120,
             max_steps: 500,
             uar: Some(PathBuf::from(COMMITTED_UAR)),
+            reasoning_text: ReasoningText::Model,
             ablate: AblateConfig::default(),
         }
     }
@@ -272,6 +319,12 @@ pub struct StudyOverrides {
     /// Train the UAR blocks instead of evaluating the committed ones (at the config's size).
     #[arg(long)]
     pub retrain: bool,
+    /// Whose reasoning texts the study reasons with: `model` (its own), `oracle` (privileged
+    /// ground truth, a reasoner of known value; the report says so) or `oracle:Q` (each
+    /// call's text the model's own with probability Q). Overrides the config's
+    /// `reasoning_text`.
+    #[arg(long, value_parser = crate::cmd::eval::parse_reasoning_text)]
+    pub reasoning_text: Option<ReasoningText>,
 }
 
 impl StudyOverrides {
@@ -305,6 +358,9 @@ impl StudyOverrides {
         }
         if self.retrain {
             cfg.uar = None;
+        }
+        if let Some(t) = self.reasoning_text {
+            cfg.reasoning_text = t;
         }
     }
 }
@@ -362,6 +418,35 @@ pub const COMMITTED_UAR: &str = "models/uar-phase10";
 /// The file in a committed UAR directory that says how its blocks were trained (command,
 /// config, seed, time) and for which model (`model_id`, the model's identity digest).
 pub const PROVENANCE_FILE: &str = "provenance.json";
+
+/// Runs `$body` with `$model` bound to the study's model as the reasoner its config names
+/// (the model itself, or the model with the oracle's texts) and `$source` to the matching
+/// env-source constructor (`fn(Vec<Episode>, SimEnvConfig) -> Result<_>`): the one place
+/// where `reasoning_text` chooses the types a stage runs with.
+macro_rules! with_reasoner {
+    ($study:expr, |$model:ident, $source:ident| $body:expr) => {
+        match $study.cfg.reasoning_text {
+            ReasoningText::Model => {
+                let $model = &mut $study.model;
+                let $source = SimEnvSource::new;
+                $body
+            }
+            ReasoningText::Oracle { corrupt } => {
+                let mut oracle = OracleReasoner::with_corruption(&mut $study.model, corrupt);
+                let $model = &mut oracle;
+                let $source = OracleEnvSource::new;
+                $body
+            }
+        }
+    };
+}
+
+/// The training episodes' envs, of the type the study's reasoning text needs.
+enum TrainEnvs {
+    Model(SimEnvSource),
+    /// With the probability that a call's text is the model's own.
+    Oracle(OracleEnvSource, f64),
+}
 
 /// A running study: its directory, config, model and progress display.
 pub struct Study {
@@ -570,16 +655,16 @@ impl Study {
             parse_fallback: ParserConfig::default().fallback.action(),
             sim: self.sim_config(),
             policy,
-            model_id: self
-                .model
-                .identity()
-                .context("digesting the model's weights")?,
+            model_id: self.model_id()?,
         };
-        let summary = run_eval(&mut self.model, &opts, |line| {
+        let progress = |line: &str| {
             if let Some(done) = line.split('/').next().and_then(|n| n.parse::<u64>().ok()) {
                 b.set_position(done);
             }
-        })
+        };
+        let summary = with_reasoner!(self, |model, source| run_eval_in(
+            model, &opts, progress, source
+        ))
         .with_context(|| format!("evaluating `{name}` (rerun with --resume to continue)"))?;
         b.finish_and_clear();
         if summary.ran > 0 {
@@ -607,6 +692,91 @@ impl Study {
             r.metrics = metrics.get(&r.episode_id).copied();
         }
         Ok(records)
+    }
+
+    /// The identity of the runs' model: the weights' digest, marked with the reasoning text
+    /// when it is the oracle's (its records never pass for the model's).
+    pub fn model_id(&self) -> anyhow::Result<serde_json::Value> {
+        let id = self
+            .model
+            .identity()
+            .context("digesting the model's weights")?;
+        Ok(self.cfg.reasoning_text.mark_model_id(id))
+    }
+
+    /// The threshold at which `policy` reasons `budget` times per episode on the first
+    /// `episodes` val_seen episodes (never the test split), kept as `eval/<name>/budget.json`
+    /// and reused from there when the study resumes.
+    pub fn budget_point(
+        &mut self,
+        name: &str,
+        policy: &LearnedPolicy,
+        modes: ModeSetKind,
+        budget: f64,
+        episodes: usize,
+    ) -> anyhow::Result<BudgetPoint> {
+        let dir = self.dir.join("eval").join(dir_name(name));
+        let file = dir.join(crate::cmd::eval::BUDGET_FILE);
+        if file.is_file() {
+            let text = std::fs::read_to_string(&file)
+                .with_context(|| format!("reading {}", file.display()))?;
+            let p: BudgetPoint = serde_json::from_str(&text).with_context(|| {
+                format!("parsing {} (delete it to search again)", file.display())
+            })?;
+            if p.budget == budget && p.episodes == episodes {
+                return Ok(p);
+            }
+            bail!(
+                "{} holds the threshold of budget {} on {} episodes, not {budget} on {episodes}: \
+                 delete it, or resume with the config it was made with",
+                file.display(),
+                p.budget,
+                p.episodes
+            );
+        }
+        let path = split_file(&self.cfg.data, "r2r", "val_seen");
+        let mut eps = adanav_sim::read_episodes(&path)
+            .with_context(|| format!("reading {}", path.display()))?
+            .episodes;
+        eps.truncate(episodes);
+        let spec = EvalOptions {
+            episodes: path.clone(),
+            gt: None,
+            out: dir.clone(),
+            reasoning: Reasoning::None,
+            modes,
+            limit: None,
+            batch: self.cfg.batch,
+            resume: false,
+            seed: self.cfg.seed,
+            parse_fallback: ParserConfig::default().fallback.action(),
+            sim: self.sim_config(),
+            policy: Some(policy.clone()),
+            model_id: serde_json::Value::Null,
+        }
+        .agent_spec();
+        let (sim, batch) = (self.sim_config(), self.cfg.batch);
+        let t = Instant::now();
+        let b = bar(
+            adanav_model::budget::PROBES as u64,
+            &format!("{name} threshold"),
+        );
+        let point = with_reasoner!(self, |model, source| calibrate_threshold(
+            model,
+            &spec,
+            &source(eps, sim)?,
+            budget,
+            batch,
+            |_| b.inc(1)
+        ))
+        .with_context(|| format!("choosing the threshold of `{name}` on {}", path.display()))?;
+        b.finish_and_clear();
+        self.timings
+            .push((format!("threshold {name}"), t.elapsed().as_secs_f64()));
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        adanav_sim::write_atomic(&file, serde_json::to_string_pretty(&point)?.as_bytes())
+            .with_context(|| format!("writing {}", file.display()))?;
+        Ok(point)
     }
 
     /// Stage 2: tau0 from the base model on val_seen episodes without reasoning.
@@ -664,7 +834,19 @@ impl Study {
         std::fs::create_dir_all(&run)?;
         cfg.validate().context("checking the training config")?;
         let eps = mixed_train_episodes(&self.cfg.data, episodes, rxr_share)?;
-        let source = SimEnvSource::new(eps, self.sim_config())?;
+        // Built once (it generates every house); the oracle's wrapper is rebuilt per call,
+        // which is free (its per-slot state restarts at every episode).
+        let source = match self.cfg.reasoning_text {
+            ReasoningText::Model => TrainEnvs::Model(SimEnvSource::new(eps, self.sim_config())?),
+            ReasoningText::Oracle { corrupt } => {
+                // Recorded beside the block: its rollouts did not reason with the model's own
+                // texts.
+                let file = run.join(REASONING_TEXT_FILE);
+                std::fs::write(&file, format!("{}\n", self.cfg.reasoning_text))
+                    .with_context(|| format!("writing {}", file.display()))?;
+                TrainEnvs::Oracle(OracleEnvSource::new(eps, self.sim_config())?, corrupt)
+            }
+        };
         let t = Instant::now();
         let b = bar(cfg.iterations as u64, &format!("train {arm}"));
         b.set_position(done as u64);
@@ -679,8 +861,14 @@ impl Study {
                 resume,
                 max_iterations_this_call: Some(1),
             };
-            let out = train(&mut self.model, &source, cfg, opts)
-                .with_context(|| format!("training arm `{arm}` (rerun with --resume)"))?;
+            let out = match &source {
+                TrainEnvs::Model(envs) => train(&mut self.model, envs, cfg, opts),
+                TrainEnvs::Oracle(envs, corrupt) => {
+                    let mut m = OracleReasoner::with_corruption(&mut self.model, *corrupt);
+                    train(&mut m, envs, cfg, opts)
+                }
+            }
+            .with_context(|| format!("training arm `{arm}` (rerun with --resume)"))?;
             resume = true;
             b.set_position(out.iterations_done as u64);
             if let Some(l) = out.logs.last() {
