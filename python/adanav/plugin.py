@@ -128,6 +128,16 @@ class _ModelAdapter:
             return str(out[0]), int(out[1])
         return str(_get(out, "text")), int(_get(out, "tokens", 0))
 
+    def insert_reasoning(self, slot, mode, text):
+        f = getattr(self.model, "insert_reasoning", None)
+        if f is None:
+            raise TypeError(
+                "reasoning_text='oracle' puts the oracle's reasoning text into the model's "
+                "context: give the model an insert_reasoning(slot, mode, text) method "
+                "(returning the tokens it counts, or None)")
+        out = f(slot, mode, text)
+        return len(text.split()) if out is None else int(out)
+
     def observe(self, slot, obs):
         f = getattr(self.model, "observe", None)
         if f is not None:
@@ -225,28 +235,35 @@ def _resolution(resolution):
 
 def evaluate(model, episodes, out, env_factory=None, gt=None, reasoning="none", uar=None,
              calibration=None, modes="all", limit=None, batch=1, resume=False, seed=0,
-             resolution=224, hfov_deg=None, max_steps=None, model_id=None):
+             resolution=224, hfov_deg=None, max_steps=None, model_id=None,
+             reasoning_text="model"):
     """``adanav eval`` around a Python ``model`` (see the module docstring): records.jsonl
     (one line per episode, written as it ends), run.json and metrics.json in ``out``.
     ``reasoning``: none, always, every-N, random-P, or prior / learned / adanav with
     ``uar`` (a training run directory) or, for prior, ``calibration``. ``model_id`` (any
     JSON value) names the model in run.json so that ``resume`` refuses another model's
-    records. Returns the summary (``ran``, ``skipped``, ``wall_s``, ``metrics``)."""
+    records. ``reasoning_text``: ``"model"`` (the model's own ``reason``), ``"oracle"``
+    (the oracle's texts, privileged ground truth, given to the model's
+    ``insert_reasoning(slot, mode, text)``; the run is marked so) or ``"oracle:Q"`` (each
+    call the model's own with probability Q); the oracle runs on the simulator only.
+    Returns the summary (``ran``, ``skipped``, ``wall_s``, ``metrics``)."""
     w, h = _resolution(resolution)
     text = _native.evaluate_plugin(
         _ModelAdapter(model), os.fspath(episodes), os.fspath(out), _factory(env_factory),
         _path(gt), reasoning, _path(uar), _path(calibration), modes, limit, batch, resume,
-        seed, w, h, hfov_deg, max_steps, _model_id(model, model_id))
+        seed, w, h, hfov_deg, max_steps, _model_id(model, model_id), reasoning_text)
     return json.loads(text)
 
 
 def train(model, episodes, out, config=None, tau0=None, env_factory=None, resume=False,
-          max_iterations_this_call=None, resolution=224, hfov_deg=None, max_steps=None):
+          max_iterations_this_call=None, resolution=224, hfov_deg=None, max_steps=None,
+          reasoning_text="model"):
     """``adanav train`` (Heuristic-to-RL training of the UAR block) around a Python model:
     ``config`` is a dict of ``TrainConfig`` keys or a TOML file (configs/train.toml; omitted
     keys take their defaults), ``tau0`` the calibrated threshold. The run directory ``out``
-    holds the log and the checkpoint that ``evaluate(..., uar=out)`` loads. Returns
-    ``{"iterations_done", "logs"}``."""
+    holds the log and the checkpoint that ``evaluate(..., uar=out)`` loads.
+    ``reasoning_text`` as in ``evaluate`` (rollouts reasoning with the oracle's texts: a
+    reasoner of known value). Returns ``{"iterations_done", "logs"}``."""
     if config is None:
         config = {}
     elif not isinstance(config, dict):
@@ -255,7 +272,7 @@ def train(model, episodes, out, config=None, tau0=None, env_factory=None, resume
     text = _native.train_plugin(
         _ModelAdapter(model), os.fspath(episodes), os.fspath(out), json.dumps(config),
         tau0, _factory(env_factory), resume, max_iterations_this_call, w, h, hfov_deg,
-        max_steps)
+        max_steps, reasoning_text)
     return json.loads(text)
 
 

@@ -19,10 +19,15 @@ use adanav::{
 };
 use adanav_model::eval_run::{run_eval_in, EvalOptions, EvalSummary};
 use adanav_model::features::{instr_features, obs_features};
+use adanav_model::oracle_reasoning::{
+    OracleAt, OracleEnv, OracleEnvSource, OracleObs, OracleSlots, ReasoningText,
+    REASONING_TEXT_FILE,
+};
 use adanav_model::parse::{parse_action, ParserConfig};
 use adanav_model::sim_env::{SimEnv, SimEnvConfig, SimEnvSource};
 use adanav_sim::{Action, Episode, Pose};
 use numpy::{PyReadonlyArray3, PyUntypedArrayMethods};
+use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use rand_chacha::ChaCha8Rng;
@@ -125,6 +130,24 @@ impl PyModel {
 
     fn episode(&self, slot: usize) -> &str {
         self.slots.get(slot).map(|s| s.0.as_str()).unwrap_or("")
+    }
+
+    /// Puts a text written by someone else (the oracle) into the model's context where its
+    /// own reasoning would go: the adapter's `insert_reasoning(slot, mode, text)`; returns
+    /// the tokens it counts.
+    fn insert_reasoning(
+        &self,
+        slot: usize,
+        mode: adanav_eval::ReasoningMode,
+        text: &str,
+    ) -> adanav::Result<u32> {
+        Python::with_gil(|py| {
+            self.obj
+                .bind(py)
+                .call_method1("insert_reasoning", (slot, mode.name(), text))
+                .and_then(|o| o.extract::<u32>())
+                .map_err(|e| model_err(&self.stash, "insert_reasoning", self.episode(slot), e))
+        })
     }
 
     fn act_one(
@@ -365,6 +388,172 @@ impl EnvSource for PySimSource {
     }
 }
 
+/// An observation of the plugin loop with the oracle's texts: the Python dict the user's
+/// model reads (as [`PySimEnv`]'s), and where the oracle speaks from.
+pub struct PyOracleObs {
+    py: Py<PyAny>,
+    at: OracleAt,
+}
+
+/// The simulator for the plugin loop with the oracle's texts (privileged ground truth).
+pub struct PyOracleEnv(OracleEnv);
+
+impl PyOracleEnv {
+    fn obs(&self, o: OracleObs) -> adanav::Result<PyOracleObs> {
+        Ok(PyOracleObs {
+            py: sim_obs(o.rgb, self.0.instruction())?,
+            at: o.oracle,
+        })
+    }
+}
+
+impl NavEnv for PyOracleEnv {
+    type Obs = PyOracleObs;
+
+    fn episode_id(&self) -> &str {
+        self.0.episode_id()
+    }
+
+    fn scene_id(&self) -> &str {
+        self.0.scene_id()
+    }
+
+    fn instruction(&self) -> &str {
+        self.0.instruction()
+    }
+
+    fn reset(&mut self) -> adanav::Result<PyOracleObs> {
+        let o = self.0.reset()?;
+        self.obs(o)
+    }
+
+    fn step(&mut self, action: Action) -> adanav::Result<(PyOracleObs, bool)> {
+        let (o, done) = self.0.step(action)?;
+        Ok((self.obs(o)?, done))
+    }
+
+    fn distance_to_goal(&self) -> f64 {
+        self.0.distance_to_goal()
+    }
+
+    fn pose(&self) -> Pose {
+        self.0.pose()
+    }
+
+    fn stop_called(&self) -> bool {
+        self.0.stop_called()
+    }
+
+    fn steps_taken(&self) -> u32 {
+        self.0.steps_taken()
+    }
+}
+
+/// [`PyOracleEnv`]s over an episodes file.
+pub struct PyOracleSource(OracleEnvSource);
+
+impl EnvSource for PyOracleSource {
+    type Env = PyOracleEnv;
+
+    fn len(&self) -> usize {
+        self.0.len()
+    }
+
+    fn make(&self, index: usize) -> adanav::Result<PyOracleEnv> {
+        Ok(PyOracleEnv(self.0.make(index)?))
+    }
+}
+
+/// The user's model with the oracle's texts in place of its own (`reasoning_text="oracle"`
+/// or `"oracle:Q"`): a reasoning call asks the model to take the oracle's text into its
+/// context (`insert_reasoning`), or, with probability Q, to write its own (`reason`).
+pub struct PyOracleModel {
+    inner: PyModel,
+    slots: OracleSlots,
+}
+
+impl PyOracleModel {
+    fn inner_requests<'a>(
+        &mut self,
+        requests: &[ActRequest<'a, PyOracleObs>],
+    ) -> Vec<ActRequest<'a, Py<PyAny>>> {
+        for r in requests {
+            self.slots.keep(r.slot, &r.obs.at);
+        }
+        requests
+            .iter()
+            .map(|r| ActRequest {
+                slot: r.slot,
+                obs: &r.obs.py,
+            })
+            .collect()
+    }
+}
+
+impl NavModel for PyOracleModel {
+    type Obs = PyOracleObs;
+
+    fn feature_dims(&self) -> FeatureDims {
+        self.inner.feature_dims()
+    }
+
+    fn begin(&mut self, slot: usize, e: &EpisodeStart) -> adanav::Result<()> {
+        self.inner.begin(slot, e)?;
+        self.slots.begin(slot, e.seed);
+        Ok(())
+    }
+
+    fn act(&mut self, requests: &[ActRequest<'_, PyOracleObs>]) -> adanav::Result<Vec<ActOutput>> {
+        let inner = self.inner_requests(requests);
+        self.inner.act(&inner)
+    }
+
+    fn reason(&mut self, requests: &[ReasonRequest]) -> adanav::Result<Vec<ReasonOutput>> {
+        requests
+            .iter()
+            .map(|r| {
+                if self.slots.own(r.slot) {
+                    let mut out = self.inner.reason(std::slice::from_ref(r))?;
+                    return out
+                        .pop()
+                        .ok_or_else(|| CoreError::config("reason", "the model returned no text"));
+                }
+                let t0 = Instant::now();
+                let text = self.slots.text(r.slot, r.mode)?;
+                let tokens = self.inner.insert_reasoning(r.slot, r.mode, &text)?;
+                Ok(ReasonOutput {
+                    text,
+                    tokens,
+                    wall_ms: t0.elapsed().as_secs_f64() * 1e3,
+                })
+            })
+            .collect()
+    }
+
+    fn observe(&mut self, slot: usize, obs: &PyOracleObs) -> adanav::Result<()> {
+        self.slots.keep(slot, &obs.at);
+        self.inner.observe(slot, &obs.py)
+    }
+
+    fn end(&mut self, slots: &[usize]) -> adanav::Result<()> {
+        self.inner.end(slots)
+    }
+}
+
+/// The reasoning text of a plugin run, checked: the oracle's needs the simulator.
+fn plugin_text(reasoning_text: &str, env_factory: &Option<Py<PyAny>>) -> PyResult<ReasoningText> {
+    let text: ReasoningText = reasoning_text
+        .parse()
+        .map_err(|e| PyValueError::new_err(format!("reasoning_text: {e}")))?;
+    if text.is_oracle() && env_factory.is_some() {
+        return Err(PyValueError::new_err(format!(
+            "reasoning_text={reasoning_text:?} reads the simulator's ground truth: leave \
+             env_factory out (the oracle has no texts for a user's env)"
+        )));
+    }
+    Ok(text)
+}
+
 /// A Python env (the adapter of `adanav/plugin.py`) for one episode.
 pub struct PyUserEnv {
     obj: Py<PyAny>,
@@ -515,7 +704,7 @@ fn summary_json(s: &EvalSummary) -> PyResult<String> {
 /// The `adanav eval` run over `model` (a model adapter); on the simulator, or on the
 /// envs `env_factory(episode_json)` makes. Returns the summary as JSON text.
 #[pyfunction]
-#[pyo3(signature = (model, episodes, out, env_factory=None, gt=None, reasoning="none", uar=None, calibration=None, modes="all", limit=None, batch=1, resume=false, seed=0, width=224, height=224, hfov_deg=None, max_steps=None, model_id="null"))]
+#[pyo3(signature = (model, episodes, out, env_factory=None, gt=None, reasoning="none", uar=None, calibration=None, modes="all", limit=None, batch=1, resume=false, seed=0, width=224, height=224, hfov_deg=None, max_steps=None, model_id="null", reasoning_text="model"))]
 #[allow(clippy::too_many_arguments)]
 fn evaluate_plugin(
     py: Python<'_>,
@@ -537,7 +726,9 @@ fn evaluate_plugin(
     hfov_deg: Option<f64>,
     max_steps: Option<usize>,
     model_id: &str,
+    reasoning_text: &str,
 ) -> PyResult<String> {
+    let text = plugin_text(reasoning_text, &env_factory)?;
     let stash: Stash = Rc::default();
     let mut model = PyModel::new(py, model, stash.clone())?;
     let sim = sim_config(width, height, hfov_deg, max_steps)?;
@@ -547,6 +738,8 @@ fn evaluate_plugin(
         calibration.as_deref(),
         crate::policy::modes_named(modes)?,
     )?;
+    let model_id: serde_json::Value =
+        serde_json::from_str(model_id).map_err(|e| err(format!("model_id: not JSON: {e}")))?;
     let opts = EvalOptions {
         episodes,
         gt,
@@ -560,10 +753,21 @@ fn evaluate_plugin(
         parse_fallback: ParserConfig::default().fallback.action(),
         sim,
         policy,
-        model_id: serde_json::from_str(model_id)
-            .map_err(|e| err(format!("model_id: not JSON: {e}")))?,
+        // The oracle's runs are marked, so their records never pass for the model's.
+        model_id: text.mark_model_id(model_id),
     };
     let progress = |line: &str| eprintln!("{line}");
+    if let ReasoningText::Oracle { corrupt } = text {
+        let mut oracle = PyOracleModel {
+            inner: model,
+            slots: OracleSlots::new(corrupt),
+        };
+        let summary = run_eval_in(&mut oracle, &opts, progress, |eps, cfg: SimEnvConfig| {
+            Ok(PyOracleSource(OracleEnvSource::new(eps, cfg)?))
+        })
+        .map_err(|e| raise(&stash, e))?;
+        return summary_json(&summary);
+    }
     let summary = match env_factory {
         None => run_eval_in(&mut model, &opts, progress, |eps, cfg: SimEnvConfig| {
             Ok(PySimSource(SimEnvSource::new(eps, cfg)?))
@@ -594,7 +798,7 @@ fn evaluate_plugin(
 /// (omitted keys take their defaults); `tau0` the calibrated threshold. Returns
 /// `{"iterations_done", "logs"}` as JSON text; the run directory holds the checkpoint.
 #[pyfunction]
-#[pyo3(signature = (model, episodes, out, config_json="{}", tau0=None, env_factory=None, resume=false, max_iterations_this_call=None, width=224, height=224, hfov_deg=None, max_steps=None))]
+#[pyo3(signature = (model, episodes, out, config_json="{}", tau0=None, env_factory=None, resume=false, max_iterations_this_call=None, width=224, height=224, hfov_deg=None, max_steps=None, reasoning_text="model"))]
 #[allow(clippy::too_many_arguments)]
 fn train_plugin(
     py: Python<'_>,
@@ -610,7 +814,9 @@ fn train_plugin(
     height: u32,
     hfov_deg: Option<f64>,
     max_steps: Option<usize>,
+    reasoning_text: &str,
 ) -> PyResult<String> {
+    let text = plugin_text(reasoning_text, &env_factory)?;
     let stash: Stash = Rc::default();
     let mut model = PyModel::new(py, model, stash.clone())?;
     let mut cfg: TrainConfig =
@@ -627,12 +833,25 @@ fn train_plugin(
         resume,
         max_iterations_this_call,
     };
-    let outcome = match env_factory {
-        None => {
+    let outcome = match (env_factory, text) {
+        (_, ReasoningText::Oracle { corrupt }) => {
+            // Recorded beside the block, as `adanav train --reasoning-text` does.
+            std::fs::create_dir_all(&out).map_err(|e| err(format!("{}: {e}", out.display())))?;
+            let file_path = out.join(REASONING_TEXT_FILE);
+            std::fs::write(&file_path, format!("{text}\n"))
+                .map_err(|e| err(format!("{}: {e}", file_path.display())))?;
+            let source = PyOracleSource(OracleEnvSource::new(file.episodes, sim).map_err(err)?);
+            let mut oracle = PyOracleModel {
+                inner: model,
+                slots: OracleSlots::new(corrupt),
+            };
+            adanav::train(&mut oracle, &source, &cfg, topts)
+        }
+        (None, ReasoningText::Model) => {
             let source = PySimSource(SimEnvSource::new(file.episodes, sim).map_err(err)?);
             adanav::train(&mut model, &source, &cfg, topts)
         }
-        Some(factory) => {
+        (Some(factory), ReasoningText::Model) => {
             let source = PyUserSource {
                 episodes: file.episodes,
                 factory,

@@ -209,3 +209,38 @@ def test_embedded_eval_with_the_oracles_texts_is_marked(val, tmp_path):
     assert run["model"]["reasoning_text"] == "oracle:0.5"
     with pytest.raises(ValueError, match="oracle:Q"):
         adanav.evaluate_embedded(episodes, tmp_path / "bad", limit=1, reasoning_text="oracle:2")
+
+
+def test_a_python_model_reasons_with_the_oracles_texts(val, train_split, tmp_path):
+    """The plugin loop with a reasoner of known value: the oracle's texts go to the model's
+    insert_reasoning instead of its reason; oracle:1 is the model's own again; the run is
+    marked; training takes it too; a user env or a model without insert_reasoning is refused
+    with a message that says what to do."""
+    episodes, _ = val
+    own_text = lambda st: st["reasoning_text"].startswith(st["mode"] + ":")  # noqa: E731
+    out = tmp_path / "oracle"
+    adanav.evaluate(ToyModel(), episodes, out, reasoning="every-2", resolution=48, batch=2,
+                    limit=3, reasoning_text="oracle")
+    calls = [st for r in records(out) for st in r["steps"] if "mode" in st]
+    assert calls and not any(own_text(st) for st in calls)
+    assert json.loads((out / "run.json").read_text())["model"]["reasoning_text"] == "oracle"
+    mine = tmp_path / "own"
+    adanav.evaluate(ToyModel(), episodes, mine, reasoning="every-2", resolution=48, batch=2,
+                    limit=3, reasoning_text="oracle:1")
+    calls = [st for r in records(mine) for st in r["steps"] if "mode" in st]
+    assert calls and all(own_text(st) for st in calls)
+    run = tmp_path / "train"
+    adanav.train(ToyModel(), train_split, run, config={"iterations": 1, "group_size": 2,
+                 "episodes_per_iteration": 1}, resolution=48, max_steps=30,
+                 reasoning_text="oracle:0.5")
+    assert (run / "reasoning_text.txt").read_text() == "oracle:0.5\n"
+
+    class NoInsert(ToyModel):
+        insert_reasoning = None
+
+    with pytest.raises(TypeError, match="insert_reasoning"):
+        adanav.evaluate(NoInsert(), episodes, tmp_path / "no", reasoning="always",
+                        resolution=48, limit=1, reasoning_text="oracle")
+    with pytest.raises(ValueError, match="env_factory"):
+        adanav.evaluate(ToyModel(), episodes, tmp_path / "env", resolution=48, limit=1,
+                        env_factory=lambda e: None, reasoning_text="oracle")

@@ -313,17 +313,75 @@ impl EnvSource for OracleEnvSource {
     }
 }
 
+/// Per slot, what a reasoner with the oracle's texts keeps: where the slot's newest
+/// observation was taken, and under `oracle:Q` which calls get the model's own text (one
+/// stream per slot, seeded by the episode's rollout seed apart from the model's sampling
+/// stream, one draw per call, always drawn so that the streams do not depend on Q). Shared
+/// by every wrapper that puts the oracle's texts into a model's context.
+#[derive(Debug, Clone, Default)]
+pub struct OracleSlots {
+    corrupt: f64,
+    latest: Vec<Option<OracleAt>>,
+    coins: Vec<ChaCha8Rng>,
+}
+
+impl OracleSlots {
+    /// Slots whose calls are the model's own with probability `corrupt` (clamped to [0, 1]).
+    pub fn new(corrupt: f64) -> OracleSlots {
+        OracleSlots {
+            corrupt: corrupt.clamp(0.0, 1.0),
+            latest: Vec::new(),
+            coins: Vec::new(),
+        }
+    }
+
+    /// Restarts `slot` for an episode with rollout seed `seed`.
+    pub fn begin(&mut self, slot: usize, seed: u64) {
+        if self.latest.len() <= slot {
+            self.latest.resize(slot + 1, None);
+            self.coins
+                .resize_with(slot + 1, || ChaCha8Rng::seed_from_u64(0));
+        }
+        self.latest[slot] = None;
+        self.coins[slot] = ChaCha8Rng::seed_from_u64(seed ^ 0x6f72_6163_6c65_7131);
+    }
+
+    /// Keeps where `slot`'s newest observation was taken.
+    pub fn keep(&mut self, slot: usize, at: &OracleAt) {
+        if let Some(l) = self.latest.get_mut(slot) {
+            *l = Some(at.clone());
+        }
+    }
+
+    /// Whether `slot`'s next call gets the model's own text.
+    pub fn own(&mut self, slot: usize) -> bool {
+        let u: f64 = self.coins.get_mut(slot).map_or(1.0, |c| c.random());
+        u < self.corrupt
+    }
+
+    /// The oracle's text in `mode` at `slot`'s newest observation.
+    pub fn text(&self, slot: usize, mode: adanav_eval::ReasoningMode) -> adanav::Result<String> {
+        let at = self
+            .latest
+            .get(slot)
+            .and_then(|l| l.as_ref())
+            .ok_or_else(|| {
+                adanav::CoreError::config(
+                    "reason",
+                    format!("slot {slot} reasons before any observation"),
+                )
+            })?;
+        Ok(at.texts()?.get(mode).to_string())
+    }
+}
+
 /// The embedded model with the oracle's reasoning texts in place of its own; `B` is the
 /// model or a borrow of it (a study lends its model for one run).
 #[derive(Debug)]
 pub struct OracleReasoner<B = EmbeddedModel> {
     model: B,
-    /// Per slot: where the slot's newest observation was taken.
-    latest: Vec<Option<OracleAt>>,
-    /// Probability that a call's text is the model's own.
-    corrupt: f64,
-    /// Per slot: the stream that draws which calls are the model's own.
-    coins: Vec<ChaCha8Rng>,
+    /// Newest observations and coins, per slot.
+    slots: OracleSlots,
 }
 
 impl<B: BorrowMut<EmbeddedModel>> OracleReasoner<B> {
@@ -337,9 +395,7 @@ impl<B: BorrowMut<EmbeddedModel>> OracleReasoner<B> {
     pub fn with_corruption(model: B, corrupt: f64) -> OracleReasoner<B> {
         OracleReasoner {
             model,
-            latest: Vec::new(),
-            corrupt: corrupt.clamp(0.0, 1.0),
-            coins: Vec::new(),
+            slots: OracleSlots::new(corrupt),
         }
     }
 
@@ -352,12 +408,6 @@ impl<B: BorrowMut<EmbeddedModel>> OracleReasoner<B> {
         self.model.borrow_mut()
     }
 
-    fn keep(&mut self, slot: usize, at: &OracleAt) {
-        if let Some(l) = self.latest.get_mut(slot) {
-            *l = Some(at.clone());
-        }
-    }
-
     /// Keeps every request's ground truth and returns the requests as the inner model's
     /// (RGB only).
     fn keep_all<'a>(
@@ -365,7 +415,7 @@ impl<B: BorrowMut<EmbeddedModel>> OracleReasoner<B> {
         requests: &[ActRequest<'a, OracleObs>],
     ) -> Vec<ActRequest<'a, RgbFrame>> {
         for r in requests {
-            self.keep(r.slot, &r.obs.oracle);
+            self.slots.keep(r.slot, &r.obs.oracle);
         }
         requests
             .iter()
@@ -386,17 +436,7 @@ impl<B: BorrowMut<EmbeddedModel>> NavModel for OracleReasoner<B> {
 
     fn begin(&mut self, slot: usize, episode: &EpisodeStart) -> adanav::Result<()> {
         self.model().begin(slot, episode)?;
-        if self.latest.len() <= slot {
-            self.latest.resize(slot + 1, None);
-        }
-        self.latest[slot] = None;
-        // Its own stream, apart from the model's sampling seed.
-        let coin = ChaCha8Rng::seed_from_u64(episode.seed ^ 0x6f72_6163_6c65_7131);
-        if self.coins.len() <= slot {
-            self.coins
-                .resize_with(slot + 1, || ChaCha8Rng::seed_from_u64(0));
-        }
-        self.coins[slot] = coin;
+        self.slots.begin(slot, episode.seed);
         Ok(())
     }
 
@@ -406,15 +446,7 @@ impl<B: BorrowMut<EmbeddedModel>> NavModel for OracleReasoner<B> {
     }
 
     fn reason(&mut self, requests: &[ReasonRequest]) -> adanav::Result<Vec<ReasonOutput>> {
-        // Which calls get the model's own text: one draw per call from the slot's stream
-        // (always drawn, so the streams do not depend on q).
-        let own: Vec<bool> = requests
-            .iter()
-            .map(|r| {
-                let u: f64 = self.coins.get_mut(r.slot).map_or(1.0, |c| c.random());
-                u < self.corrupt
-            })
-            .collect();
+        let own: Vec<bool> = requests.iter().map(|r| self.slots.own(r.slot)).collect();
         let own_requests: Vec<ReasonRequest> = requests
             .iter()
             .zip(&own)
@@ -437,17 +469,7 @@ impl<B: BorrowMut<EmbeddedModel>> NavModel for OracleReasoner<B> {
                     });
                 }
                 let t0 = std::time::Instant::now();
-                let at = self
-                    .latest
-                    .get(r.slot)
-                    .and_then(|l| l.as_ref())
-                    .ok_or_else(|| {
-                        adanav::CoreError::config(
-                            "reason",
-                            format!("slot {} reasons before any observation", r.slot),
-                        )
-                    })?;
-                let text = at.texts()?.get(r.mode).to_string();
+                let text = self.slots.text(r.slot, r.mode)?;
                 let tokens = self
                     .model()
                     .insert_reasoning(r.slot, r.mode, &text)
@@ -462,7 +484,7 @@ impl<B: BorrowMut<EmbeddedModel>> NavModel for OracleReasoner<B> {
     }
 
     fn observe(&mut self, slot: usize, obs: &OracleObs) -> adanav::Result<()> {
-        self.keep(slot, &obs.oracle);
+        self.slots.keep(slot, &obs.oracle);
         self.model().observe(slot, &obs.rgb)
     }
 

@@ -596,6 +596,107 @@ fn pretrain_runs_resumes_exactly_and_loads() {
     assert!(out[0].tokens >= 1);
 }
 
+/// On-policy memory (`memory_own_prob`): the action examples read texts the weights being
+/// trained generate, at most `memory_own_per_batch` per batch, logged; the run stays exact
+/// under resume; and the option changes what is learned (other weights than without it).
+#[test]
+fn pretrain_with_own_memory_texts_generates_them_and_resumes_exactly() {
+    use adanav_model::embedded::pretrain::{pretrain, PretrainConfig, PretrainOptions, LOG_FILE};
+    let data = train_set(3);
+    let mut model = VlaConfig::tiny();
+    model.image_width = 32;
+    model.copy_head = true;
+    model.max_reason_tokens = 6;
+    let base = PretrainConfig {
+        episodes: data.path().join("r2r/train/train.json.gz"),
+        model,
+        epochs: 1,
+        trajectories_per_batch: 2,
+        action_samples: 4,
+        reason_samples: 2,
+        warmup_batches: 1,
+        checkpoint_every: 1,
+        log_every: 1,
+        // Every action example keeps a text of every mode.
+        memory_none_prob: 0.0,
+        memory_empty_prob: 0.0,
+        ..PretrainConfig::default()
+    };
+    let own = PretrainConfig {
+        memory_own_prob: Some(1.0),
+        memory_own_per_batch: 3,
+        ..base.clone()
+    };
+    let run = |cfg: &PretrainConfig, out: &std::path::Path, resume: bool, max: Option<usize>| {
+        pretrain(
+            cfg,
+            &PretrainOptions {
+                out: out.to_path_buf(),
+                resume,
+                max_batches_this_call: max,
+                progress: &|_| {},
+                provenance: serde_json::Value::Null,
+            },
+        )
+        .unwrap()
+    };
+    let a = tempfile::tempdir().unwrap();
+    assert!(run(&own, a.path(), false, None).finished);
+    let log = std::fs::read_to_string(a.path().join(LOG_FILE)).unwrap();
+    let lines: Vec<serde_json::Value> = log
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2, "{log}");
+    for l in &lines {
+        // The cap binds: 2 trajectories x 4 examples x 4 modes want 32 texts.
+        assert_eq!(l["own_texts"], 3, "{log}");
+        let differ = l["own_texts_differ"].as_u64().unwrap();
+        assert!(differ <= 3, "{log}");
+    }
+    // Interrupted after one batch and resumed: the same weights.
+    let b = tempfile::tempdir().unwrap();
+    run(&own, b.path(), false, Some(1));
+    assert!(run(&own, b.path(), true, None).finished);
+    let weights = |d: &std::path::Path| std::fs::read(d.join("model.safetensors")).unwrap();
+    assert!(
+        weights(a.path()) == weights(b.path()),
+        "resumed weights differ"
+    );
+    // Without the option no text is generated and the log says nothing of it.
+    let c = tempfile::tempdir().unwrap();
+    run(&base, c.path(), false, None);
+    let plain = std::fs::read_to_string(c.path().join(LOG_FILE)).unwrap();
+    assert!(!plain.contains("own_texts"), "{plain}");
+    // A random tiny network's own texts are not the oracle's: the examples it trains on
+    // differ, and so do the weights.
+    let differ: u64 = lines
+        .iter()
+        .map(|l| l["own_texts_differ"].as_u64().unwrap())
+        .sum();
+    assert!(differ > 0, "{log}");
+    assert!(weights(a.path()) != weights(c.path()));
+    // A probability outside [0, 1] is refused by name.
+    let bad = PretrainConfig {
+        memory_own_prob: Some(1.5),
+        ..base.clone()
+    };
+    let d = tempfile::tempdir().unwrap();
+    let e = pretrain(
+        &bad,
+        &PretrainOptions {
+            out: d.path().to_path_buf(),
+            resume: false,
+            max_batches_this_call: None,
+            progress: &|_| {},
+            provenance: serde_json::Value::Null,
+        },
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("memory_own_prob"), "{e}");
+}
+
 /// Trains the tiny network with Adam on `n` action examples whose label (one of four
 /// action texts) is carried only by the current frame's colour (`by_frame`) or only by one
 /// keyword hidden among random instruction words, and returns the first and last loss.
@@ -980,4 +1081,83 @@ fn instruction_spans_make_the_summary_clause_a_piece_of_the_instruction() {
     // happen to be a span); both are well-formed summaries.
     let (free, _) = summary_clause(false);
     assert!(free.starts_with("done "), "{free}");
+}
+
+/// A calls budget (`adanav eval --budget`): the chosen threshold is the probe nearest the
+/// asked rate, a run at it reasons at exactly the rate the search reported on the
+/// calibration episodes, and the search repeats itself.
+#[test]
+fn a_budget_threshold_gives_the_asked_rate_on_its_calibration_episodes() {
+    use adanav_model::budget::{calibrate_threshold, calls_per_episode, PROBES};
+    use adanav_model::eval_run::{AgentSpec, LearnedPolicy, Reasoning};
+    use adanav_model::SimEnvSource;
+    let data = train_set(6);
+    let episodes = adanav_sim::read_episodes(&data.path().join("r2r/train/train.json.gz"))
+        .unwrap()
+        .episodes;
+    let mut model = model_of(tiny(3));
+    let mut sim = model.sim_config();
+    sim.agent.max_steps = 60;
+    let source = SimEnvSource::new(episodes, sim).unwrap();
+    // The prior calibrated on these episodes (as `adanav calibrate` does): tau0 at the
+    // median of the per-episode maxima of H_score, so that the decisions' reasoning mass
+    // spreads over (0, 1).
+    let out = tempfile::tempdir().unwrap();
+    let opts = adanav_model::eval_run::EvalOptions {
+        episodes: data.path().join("r2r/train/train.json.gz"),
+        gt: None,
+        out: out.path().to_path_buf(),
+        reasoning: Reasoning::None,
+        modes: adanav::ModeSetKind::All,
+        limit: None,
+        batch: 3,
+        resume: false,
+        seed: 0,
+        parse_fallback: adanav_sim::Action::Stop,
+        sim,
+        policy: None,
+        model_id: serde_json::Value::Null,
+    };
+    adanav_model::eval_run::run_eval(&mut model, &opts, |_| {}).unwrap();
+    let records = adanav_model::eval_run::read_records(&out.path().join("records.jsonl")).unwrap();
+    let cal = adanav::calibrate_tau0(&records, 50.0, adanav::CalibrationStatistic::HScore).unwrap();
+    let prior = cal.apply(adanav::PriorConfig::in_spreads());
+    let spec = AgentSpec {
+        reasoning: Reasoning::None,
+        modes: adanav::ModeSetKind::All,
+        policy: Some(LearnedPolicy::prior_only(prior)),
+        sim,
+        parse_fallback: adanav_sim::Action::Stop,
+        seed: 0,
+    };
+    let always = calls_per_episode(&mut model, &spec, &source, 3).unwrap();
+    let budget = 2.0;
+    let point = calibrate_threshold(&mut model, &spec, &source, budget, 3, |_| {}).unwrap();
+    assert_eq!(point.probes.len(), PROBES);
+    assert_eq!(point.episodes, 6);
+    let gap = |calls: f64| (calls - budget).abs();
+    assert!(
+        point
+            .probes
+            .iter()
+            .all(|p| gap(p.1) >= gap(point.calls_per_episode)),
+        "{point:?}"
+    );
+    assert!(
+        gap(point.calls_per_episode) <= 0.5,
+        "{point:?} (argmax {always:.2} calls/episode)"
+    );
+    let mut at = spec.clone();
+    at.policy.as_mut().unwrap().threshold = Some(point.threshold);
+    assert_eq!(
+        calls_per_episode(&mut model, &at, &source, 3).unwrap(),
+        point.calls_per_episode
+    );
+    let again = calibrate_threshold(&mut model, &spec, &source, budget, 2, |_| {}).unwrap();
+    assert_eq!(again, point, "another batch size, the same search");
+    // A budget that is not a number of calls is refused by name.
+    let e = calibrate_threshold(&mut model, &spec, &source, 0.0, 3, |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("budget"), "{e}");
 }

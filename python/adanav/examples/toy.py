@@ -73,6 +73,14 @@ class ToyModel:
         c["texts"].append(text)
         return text
 
+    def insert_reasoning(self, slot, mode, text):
+        """A text written by someone else (the oracle) enters the context as its own would."""
+        c = self.ctx[slot]
+        c["reasoned"] += 1
+        c["re_act"] = True
+        c["texts"].append(text)
+        return len(text.split())
+
     def end(self, slot):
         self.ctx.pop(slot, None)
 

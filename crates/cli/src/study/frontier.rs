@@ -18,8 +18,8 @@ use adanav::TriggerKind;
 use adanav_eval::stats::wilson;
 use adanav_model::eval_run::Reasoning;
 use adanav_report::{
-    plot_frontier, random_matched_rate, Comparison, CurvePoint, FrontierSeries, Metric, PairedRow,
-    PlotRef, Table, VariantResult,
+    hard_trigger_share, plot_frontier, random_matched_rate, Comparison, CurvePoint, FrontierSeries,
+    Metric, PairedRow, PlotRef, Table, VariantResult,
 };
 
 use super::main_table::{evaluated, Evaluated, MainRun};
@@ -37,10 +37,15 @@ fn copy(e: &Evaluated) -> Evaluated {
 }
 
 /// The row of `rows` nearest to `calls` per episode by ratio (rows without calls left out).
-fn nearest<'a>(rows: &'a [Evaluated], calls: f64) -> Option<&'a Evaluated> {
-    let gap = |e: &Evaluated| (e.row.reasoning_calls_per_episode / calls).ln().abs();
+fn nearest(rows: &[Evaluated], calls: f64) -> Option<&Evaluated> {
+    nearest_by(rows, calls, |e| e.row.reasoning_calls_per_episode)
+}
+
+/// [`nearest`] over anything with a calls-per-episode figure.
+fn nearest_by<T>(rows: &[T], calls: f64, calls_of: impl Fn(&T) -> f64) -> Option<&T> {
+    let gap = |e: &T| (calls_of(e) / calls).ln().abs();
     rows.iter()
-        .filter(|e| e.row.reasoning_calls_per_episode > 0.0)
+        .filter(|e| calls_of(e) > 0.0)
         .min_by(|a, b| gap(a).total_cmp(&gap(b)))
 }
 
@@ -186,6 +191,30 @@ pub fn run_frontier(study: &mut Study, main: &MainRun) -> anyhow::Result<(Table,
             ));
         }
     }
+    // Table 4 at matched rates: does a budget row reason in the episodes the base fails
+    // more often than a random trigger at its rate?
+    for (e, r) in budgeted.iter().zip(&randoms) {
+        let step_bin = super::main_table::STEP_BIN;
+        let (ours, theirs) = (
+            hard_trigger_share(&e.records, &base.records, step_bin)?,
+            hard_trigger_share(&r.records, &base.records, step_bin)?,
+        );
+        if theirs.triggers == 0 {
+            continue;
+        }
+        let random_share = 100.0 * theirs.in_hard as f64 / theirs.triggers as f64;
+        comparisons.push(Comparison::share(
+            format!(
+                "share of {}'s calls in base-failed episodes from decision step {} on (target: \
+                 above {} at the same rate, {random_share:.1} %)",
+                e.row.name, ours.first_step, r.row.name
+            ),
+            ours.in_hard,
+            ours.triggers,
+            None,
+            Some(random_share),
+        ));
+    }
     // Nearly always's SR at a few calls: the best budget row within FEW_CALLS.
     if let Some(best) = budgeted
         .iter()
@@ -291,32 +320,21 @@ pub fn run_frontier(study: &mut Study, main: &MainRun) -> anyhow::Result<(Table,
 mod tests {
     use super::*;
 
-    fn row(name: &str, calls: f64) -> Evaluated {
-        let r = VariantResult::from_records(name, "", &[]).unwrap();
-        Evaluated {
-            row: VariantResult {
-                reasoning_calls_per_episode: calls,
-                ..r
-            },
-            records: Vec::new(),
-        }
-    }
-
     #[test]
     fn the_matched_interval_is_the_nearest_by_ratio_and_never_a_row_without_calls() {
-        let fixed = vec![
-            row("none", 0.0),
-            row("interval-40", 1.1),
-            row("interval-20", 2.2),
-            row("interval-10", 4.0),
+        let fixed = [
+            ("none", 0.0),
+            ("interval-40", 1.1),
+            ("interval-20", 2.2),
+            ("interval-10", 4.0),
         ];
-        let name = |c: f64| nearest(&fixed, c).map(|e| e.row.name.clone());
-        assert_eq!(name(2.0).as_deref(), Some("interval-20"));
+        let name = |c: f64| nearest_by(&fixed, c, |r| r.1).map(|r| r.0);
+        assert_eq!(name(2.0), Some("interval-20"));
         // By ratio: 1.6 is 1.45 x 1.1 and 2.2 / 1.6 = 1.375; 1.5 is 1.36 x 1.1 and 2.2 / 1.5 = 1.47.
-        assert_eq!(name(1.6).as_deref(), Some("interval-20"));
-        assert_eq!(name(1.5).as_deref(), Some("interval-40"));
-        assert_eq!(name(0.1).as_deref(), Some("interval-40"));
-        assert_eq!(name(30.0).as_deref(), Some("interval-10"));
-        assert!(nearest(&fixed[..1], 1.0).is_none());
+        assert_eq!(name(1.6), Some("interval-20"));
+        assert_eq!(name(1.5), Some("interval-40"));
+        assert_eq!(name(0.1), Some("interval-40"));
+        assert_eq!(name(30.0), Some("interval-10"));
+        assert!(nearest_by(&fixed[..1], 1.0, |r| r.1).is_none());
     }
 }

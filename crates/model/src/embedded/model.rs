@@ -1078,7 +1078,7 @@ fn encode_frame(net: &LoadedVla, frame: &RgbFrame) -> Result<EncodedFrame> {
 /// The ids of "now", ":" and "." that [`SpanConstraint`] needs, `None` where the vocabulary
 /// lacks one (a tokenizer built without oracle summaries: decoding stays free). Encoding
 /// this fixed text fails only where it lacks the words, which is the same case.
-fn span_tokens(net: &LoadedVla) -> Option<SpanIds> {
+pub(crate) fn span_tokens(net: &LoadedVla) -> Option<SpanIds> {
     let ids = net.tokenizer.encode("now : .").ok()?;
     let unk = net.tokenizer.special().unk;
     match ids[..] {
@@ -1087,7 +1087,7 @@ fn span_tokens(net: &LoadedVla) -> Option<SpanIds> {
     }
 }
 
-fn argmax(v: &[f32]) -> u32 {
+pub(crate) fn argmax(v: &[f32]) -> u32 {
     let mut best = 0;
     for (i, &x) in v.iter().enumerate() {
         if x > v[best] {

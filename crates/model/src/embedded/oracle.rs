@@ -74,6 +74,13 @@ pub struct OracleConfig {
     pub off_track_heading_deg: f64,
     /// Most landmarks one description names (default: 2).
     pub max_landmarks: usize,
+    /// Append the goal check to the summary: whether the landmark the stop clause names is
+    /// in view, on which side and how far (`i see the blue table ahead 2 .`, whole metres
+    /// from 1 to 5, or `i see no landmark .`; default false, the phase-10 format). Why:
+    /// the gain of reasoning lies mostly in stopping at the right place, and the clause
+    /// count cannot be told from the frames off the path, while whether a named object is
+    /// in view and how big it looks can.
+    pub summary_goal: bool,
 }
 
 impl Default for OracleConfig {
@@ -85,6 +92,7 @@ impl Default for OracleConfig {
             off_track_distance: 1.0,
             off_track_heading_deg: 60.0,
             max_landmarks: 2,
+            summary_goal: false,
         }
     }
 }
@@ -229,12 +237,17 @@ pub fn distance_to_path(episode: &Episode, pos: [f64; 3]) -> f64 {
 pub fn oracle_texts(input: &OracleInput, cfg: &OracleConfig) -> OracleTexts {
     let room = room_sentence(input);
     let active = active_clause(input);
+    let mut summary = format!(
+        "done {} of {} . now : {} .",
+        active.done, active.total, active.text
+    );
+    if cfg.summary_goal {
+        summary.push(' ');
+        summary.push_str(&goal_sentence(input, cfg));
+    }
     OracleTexts {
         description: format!("{room} {}", landmark_sentence(input, cfg)),
-        summary: format!(
-            "done {} of {} . now : {} .",
-            active.done, active.total, active.text
-        ),
+        summary,
         error_correction: correction(input, cfg),
         generic: format!("{room} now : {} .", active.text),
     }
@@ -274,6 +287,62 @@ fn landmark_sentence(input: &OracleInput, cfg: &OracleConfig) -> String {
         "i see no landmark .".to_string()
     } else {
         format!("i see {} .", seen.join(" and "))
+    }
+}
+
+/// Where the stop clause's landmark is in the frame (see [`OracleConfig::summary_goal`]):
+/// the house landmark whose colour and category the instruction's last clause names (the
+/// one nearest the goal when several match), if it is visible as the description counts
+/// visibility.
+fn goal_sentence(input: &OracleInput, cfg: &OracleConfig) -> String {
+    const NONE: &str = "i see no landmark .";
+    let Some(last) = episode_clauses(input.episode)
+        .ok()
+        .and_then(|c| c.last().map(|c| c.text.clone()))
+    else {
+        return NONE.to_string();
+    };
+    let Some(goal) = input.episode.goals.first().map(|g| g.position) else {
+        return NONE.to_string();
+    };
+    let named = |l: &&adanav_sim::house::Landmark| {
+        last.contains(&format!("{} {}", l.color.name(), l.category.name()))
+    };
+    let gap = |l: &adanav_sim::house::Landmark| {
+        let c = l.footprint.center();
+        (c[0] - goal[0]).powi(2) + (c[1] - goal[2]).powi(2)
+    };
+    let Some(target) = input
+        .house
+        .landmarks
+        .iter()
+        .filter(named)
+        .min_by(|a, b| gap(a).total_cmp(&gap(b)))
+    else {
+        return NONE.to_string();
+    };
+    let ahead = cfg.ahead_bearing_deg.to_radians();
+    match input.frame.visible_landmarks().into_iter().find(|v| {
+        v.id == target.id
+            && v.fraction >= cfg.min_landmark_fraction
+            && v.min_depth <= cfg.max_landmark_depth
+    }) {
+        Some(v) => {
+            let dir = if v.bearing > ahead {
+                "on my left"
+            } else if v.bearing < -ahead {
+                "on my right"
+            } else {
+                "ahead"
+            };
+            let metres = v.min_depth.round().clamp(1.0, 5.0) as u32;
+            format!(
+                "i see the {} {} {dir} {metres} .",
+                target.color.name(),
+                target.category.name()
+            )
+        }
+        None => NONE.to_string(),
     }
 }
 
@@ -384,6 +453,80 @@ mod tests {
             position: [x, 0.0, z],
             heading,
         }
+    }
+
+    #[test]
+    fn the_goal_check_says_where_the_stop_clause_landmark_is() {
+        let ep = episode(true);
+        let house = test_house::two_rooms();
+        let render = |pose: Pose| {
+            Renderer::new(&house)
+                .render_full(&pose, &Camera::with_size(64, 64))
+                .unwrap()
+        };
+        let cfg = OracleConfig {
+            summary_goal: true,
+            ..OracleConfig::default()
+        };
+        let summary = |pose: Pose, dist: f64, progress: usize| {
+            let frame = render(pose);
+            let input = OracleInput {
+                house: &house,
+                episode: &ep,
+                pose,
+                frame: &frame,
+                desired_heading: 0.0,
+                distance_to_goal: dist,
+                progress_index: progress,
+            };
+            oracle_texts(&input, &cfg).summary
+        };
+        // The stop clause names the blue table; find where it stands and look at it.
+        let table = house
+            .landmarks
+            .iter()
+            .find(|l| l.color.name() == "blue" && l.category.name() == "table")
+            .expect("the test house has a blue table");
+        let c = table.footprint.center();
+        // From 1.8 m east of its centre, facing it (heading pi/2 looks along -x).
+        let from = at(c[0] + 1.8, c[1], std::f64::consts::FRAC_PI_2);
+        let s = summary(from, 2.0, 6);
+        assert!(
+            s.starts_with(
+                "done 2 of 3 . now : then stop by the blue table . i see the blue table ahead "
+            ),
+            "{s}"
+        );
+        let metres: u32 = s
+            .trim_end_matches(" .")
+            .rsplit(' ')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert!((1..=3).contains(&metres), "{s}");
+        // Facing away: not in view.
+        let away = at(c[0] + 1.8, c[1], -std::f64::consts::FRAC_PI_2);
+        assert!(
+            summary(away, 2.0, 6).ends_with(". i see no landmark ."),
+            "{}",
+            summary(away, 2.0, 6)
+        );
+        // Off by default: the phase-10 format.
+        let frame = render(from);
+        let input = OracleInput {
+            house: &house,
+            episode: &ep,
+            pose: from,
+            frame: &frame,
+            desired_heading: 0.0,
+            distance_to_goal: 2.0,
+            progress_index: 6,
+        };
+        assert_eq!(
+            oracle_texts(&input, &OracleConfig::default()).summary,
+            "done 2 of 3 . now : then stop by the blue table ."
+        );
     }
 
     #[test]
