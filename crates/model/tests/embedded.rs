@@ -1098,6 +1098,8 @@ fn a_budget_threshold_gives_the_asked_rate_on_its_calibration_episodes() {
     let mut model = model_of(tiny(3));
     let mut sim = model.sim_config();
     sim.agent.max_steps = 60;
+    // An untrained network's texts seldom parse: turning on a parse failure (instead of
+    // stopping) keeps its episodes going for many decisions.
     let source = SimEnvSource::new(episodes, sim).unwrap();
     // The prior calibrated on these episodes (as `adanav calibrate` does): tau0 at the
     // median of the per-episode maxima of H_score, so that the decisions' reasoning mass
@@ -1113,7 +1115,7 @@ fn a_budget_threshold_gives_the_asked_rate_on_its_calibration_episodes() {
         batch: 3,
         resume: false,
         seed: 0,
-        parse_fallback: adanav_sim::Action::Stop,
+        parse_fallback: adanav_sim::Action::TurnLeft,
         sim,
         policy: None,
         model_id: serde_json::Value::Null,
@@ -1127,7 +1129,7 @@ fn a_budget_threshold_gives_the_asked_rate_on_its_calibration_episodes() {
         modes: adanav::ModeSetKind::All,
         policy: Some(LearnedPolicy::prior_only(prior)),
         sim,
-        parse_fallback: adanav_sim::Action::Stop,
+        parse_fallback: adanav_sim::Action::TurnLeft,
         seed: 0,
     };
     let always = calls_per_episode(&mut model, &spec, &source, 3).unwrap();
