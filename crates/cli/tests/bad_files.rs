@@ -185,3 +185,68 @@ fn a_calibration_of_another_model_is_a_named_error() {
         &dir.path().join("train"),
     );
 }
+
+/// Flags that name nothing usable: each error says what is wrong and what to do.
+#[test]
+fn missing_inputs_and_bad_triggers_are_errors_that_say_what_to_do() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |args: &[&str]| -> String {
+        let o = Command::new(BIN)
+            .args(args)
+            .current_dir(dir.path())
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    // A missing --episodes file is named as such, without the dataset advice.
+    let e = run(&[
+        "eval",
+        "--model",
+        "embedded",
+        "--episodes",
+        "nope.json.gz",
+        "--out",
+        "o1",
+    ]);
+    assert!(e.contains("--episodes nope.json.gz: no such file"), "{e}");
+    assert!(!e.contains("generate"), "{e}");
+    // A missing split lists the splits the dataset has.
+    let (data, eps) = episodes();
+    let eps = eps.to_string_lossy().into_owned();
+    let data_dir = data.path().to_string_lossy().into_owned();
+    let e = run(&[
+        "eval", "--model", "embedded", "--data", &data_dir, "--split", "val_sen", "--out", "o2",
+    ]);
+    assert!(
+        e.contains("--split val_sen") && e.contains("val_unseen"),
+        "{e}"
+    );
+    // A missing records file is named, not "none of the 0 episodes".
+    let e = run(&["calibrate", "--records", "nope.jsonl", "--out", "o3"]);
+    assert!(e.contains("--records nope.jsonl: no such file"), "{e}");
+    // A bad --reasoning names every value, the scoring triggers too.
+    let e = run(&[
+        "eval",
+        "--model",
+        "embedded",
+        "--episodes",
+        &eps,
+        "--reasoning",
+        "sometimes",
+        "--out",
+        "o4",
+    ]);
+    for v in [
+        "none", "always", "every-N", "random-P", "prior", "learned", "adanav",
+    ] {
+        assert!(e.contains(v), "{v} missing: {e}");
+    }
+    // Nothing was left behind for runs that could not start.
+    for o in ["o1", "o2", "o3"] {
+        let left: Vec<_> = std::fs::read_dir(dir.path().join(o))
+            .map(|d| d.flatten().map(|e| e.file_name()).collect())
+            .unwrap_or_default();
+        assert!(left.iter().all(|n| n != "records.jsonl"), "{o}: {left:?}");
+    }
+}

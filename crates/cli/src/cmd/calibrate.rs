@@ -56,6 +56,13 @@ impl From<Statistic> for CalibrationStatistic {
 
 /// Run the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if !args.records.is_file() {
+        bail!(
+            "--records {}: no such file (the records.jsonl of `adanav eval --reasoning none \
+             --out DIR`)",
+            args.records.display()
+        );
+    }
     let mut records = read_records(&args.records)
         .with_context(|| format!("reading {}", args.records.display()))?;
     if let Some(r) = records.iter().find(|r| r.total_reasoning_calls() > 0) {

@@ -120,6 +120,19 @@ fn split_file(data: &Path, split: &str) -> PathBuf {
         .join(format!("{split}.json.gz"))
 }
 
+/// The R2R-style splits of dataset `data` that have their episodes file, sorted.
+fn existing_splits(data: &Path) -> Vec<String> {
+    let mut have: Vec<String> = std::fs::read_dir(data.join("r2r"))
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| e.file_name().into_string().ok())
+        .filter(|name| split_file(data, name).is_file())
+        .collect();
+    have.sort();
+    have
+}
+
 /// The file of a budget search in an output directory.
 pub const BUDGET_FILE: &str = "budget.json";
 
@@ -282,9 +295,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .clone()
         .unwrap_or_else(|| split_file(&args.data, &args.split));
     if !episodes.is_file() {
+        if args.episodes.is_some() {
+            bail!("--episodes {}: no such file", episodes.display());
+        }
+        let have = existing_splits(&args.data);
         bail!(
-            "{} does not exist: generate the dataset with `adanav generate --out {}` or pass --episodes",
+            "--split {}: {} does not exist ({}): generate the dataset with `adanav generate \
+             --out {}`, or pass --episodes FILE",
+            args.split,
             episodes.display(),
+            if have.is_empty() {
+                format!("{} holds no dataset", args.data.display())
+            } else {
+                format!(
+                    "the splits in {} are {}",
+                    args.data.display(),
+                    have.join(", ")
+                )
+            },
             args.data.display()
         );
     }
@@ -467,9 +495,12 @@ pub(crate) fn trigger_from_flags(
             (Reasoning::None, Some(policy), modes)
         }
         other => {
-            let r: Reasoning = other
-                .parse()
-                .map_err(|e: String| anyhow::anyhow!("--reasoning {e}"))?;
+            let r: Reasoning = other.parse().map_err(|e: String| {
+                anyhow::anyhow!(
+                    "--reasoning {e}; the triggers that score their decisions are prior \
+                     (with --calibration or --uar), learned and adanav (with --uar)"
+                )
+            })?;
             (r, None, modes)
         }
     })
