@@ -37,18 +37,16 @@ use crate::history::EntropyHistory;
 use crate::mode::ModeSet;
 use crate::model::{ActOutput, ActRequest, EpisodeStart, NavModel, ReasonRequest};
 use crate::reward::{RewardStep, RolloutOutcome};
+use adanav_sim::hash::{fnv1a64, splitmix64, GOLDEN};
+
 use crate::trigger::Trigger;
 use crate::uar::{UarBlock, UarInput};
 
 /// The seed of one rollout: a hash of (root seed, episode id, rollout index).
 pub fn rollout_seed(root: u64, episode_id: &str, rollout_index: u64) -> u64 {
     // FNV-1a of the id, then splitmix64 mixing with the other two parts.
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in episode_id.bytes() {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    splitmix64(splitmix64(root ^ splitmix64(h)) ^ rollout_index.wrapping_mul(0x9e37_79b9_7f4a_7c15))
+    let h = fnv1a64(episode_id.as_bytes());
+    splitmix64(splitmix64(root ^ splitmix64(h)) ^ rollout_index.wrapping_mul(GOLDEN))
 }
 
 /// The trigger's random stream of the rollout with seed `rollout_seed` (heuristic mode
@@ -56,13 +54,6 @@ pub fn rollout_seed(root: u64, episode_id: &str, rollout_index: u64) -> u64 {
 /// the loop draws the same decisions.
 pub fn decision_rng(rollout_seed: u64) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(splitmix64(rollout_seed ^ 0xa6e7_0000_0000_0001))
-}
-
-fn splitmix64(mut x: u64) -> u64 {
-    x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    x ^ (x >> 31)
 }
 
 /// One lambda-based decision as training needs it (inputs, prior, lambda, chosen index).

@@ -46,7 +46,6 @@
 //! differentiable action log-probabilities from the model.
 
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
 
@@ -63,7 +62,7 @@ use crate::config::{BranchLoss, Continuation, Credit, Selection, TrainConfig};
 use crate::env::EnvSource;
 use crate::error::{CoreError, Result};
 use crate::history::EntropyHistory;
-use crate::io::{ensure_parent, write_atomic, write_json};
+use crate::io::write_json;
 use crate::mode::ModeSet;
 use crate::model::NavModel;
 use crate::reward::{group_advantages, group_returns};
@@ -938,38 +937,14 @@ fn iteration_log(
 }
 
 fn append_log(path: &Path, log: &IterationLog) -> Result<()> {
-    ensure_parent(path)?;
-    let mut line = serde_json::to_string(log).map_err(|e| CoreError::Json {
-        path: path.to_path_buf(),
-        what: "training log",
-        source: e,
-    })?;
-    line.push('\n');
-    let mut f = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(path)
-        .map_err(|e| CoreError::io(path, e))?;
-    f.write_all(line.as_bytes())
-        .map_err(|e| CoreError::io(path, e))
+    adanav_sim::jsonl::append_line(path, log).map_err(|e| CoreError::io(path, e))
 }
 
 /// Keeps only the log lines of iterations before `start` (lines written after the last
 /// checkpoint of an interrupted run are redone on resume).
 fn truncate_log(path: &Path, start: usize) -> Result<()> {
-    if !path.exists() {
-        return Ok(());
-    }
-    let text = std::fs::read_to_string(path).map_err(|e| CoreError::io(path, e))?;
-    let mut kept = String::new();
-    for line in text.lines() {
-        let keep = serde_json::from_str::<IterationLog>(line).is_ok_and(|l| l.iteration < start);
-        if keep {
-            kept.push_str(line);
-            kept.push('\n');
-        }
-    }
-    write_atomic(path, kept.as_bytes())
+    adanav_sim::jsonl::retain_lines(path, |l: &IterationLog| l.iteration < start)
+        .map_err(|e| CoreError::io(path, e))
 }
 
 #[cfg(test)]

@@ -6,31 +6,21 @@ use std::collections::HashMap;
 
 use candle_core::Tensor;
 
-const OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
-const PRIME: u64 = 0x0000_0100_0000_01b3;
+use adanav_sim::hash::Fnv1a;
 
-/// An incremental FNV-1a 64 digest.
-#[derive(Debug, Clone, Copy)]
-pub struct Digest(u64);
-
-impl Default for Digest {
-    fn default() -> Self {
-        Digest(OFFSET)
-    }
-}
+/// An incremental FNV-1a 64 digest ([`adanav_sim::hash`]), printed as hex.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Digest(Fnv1a);
 
 impl Digest {
     /// Feeds bytes.
     pub fn update(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.0 ^= u64::from(b);
-            self.0 = self.0.wrapping_mul(PRIME);
-        }
+        self.0.update(bytes);
     }
 
     /// The digest as 16 hex digits.
     pub fn hex(&self) -> String {
-        format!("{:016x}", self.0)
+        format!("{:016x}", self.0.finish())
     }
 }
 

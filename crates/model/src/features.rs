@@ -83,15 +83,6 @@ pub fn obs_features(rgb: &[u8], width: u32, height: u32) -> Vec<f32> {
     out
 }
 
-fn fnv1a(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
-}
-
 /// Instruction features I: hashed, signed bag of words and bigrams, L2-normalised.
 pub fn instr_features(instruction: &str) -> Vec<f32> {
     let words: Vec<String> = instruction
@@ -101,7 +92,7 @@ pub fn instr_features(instruction: &str) -> Vec<f32> {
         .collect();
     let mut v = vec![0f64; INSTR_DIM];
     let mut add = |token: &str| {
-        let h = fnv1a(token.as_bytes());
+        let h = adanav_sim::hash::fnv1a64(token.as_bytes());
         let sign = if h >> 63 == 1 { -1.0 } else { 1.0 };
         v[(h % INSTR_DIM as u64) as usize] += sign;
     };

@@ -207,15 +207,9 @@ pub struct Progress {
     pub total: usize,
 }
 
-fn splitmix(mut x: u64) -> u64 {
-    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    x ^ (x >> 31)
-}
-
 fn mix(seed: u64, tag: u64, index: u64) -> u64 {
-    splitmix(splitmix(splitmix(seed) ^ tag) ^ index)
+    use crate::hash::splitmix64;
+    splitmix64(splitmix64(splitmix64(seed) ^ tag) ^ index)
 }
 
 /// House seeds of the train houses (shared with val_seen) and the val_unseen houses; the

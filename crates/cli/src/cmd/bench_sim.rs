@@ -65,11 +65,9 @@ struct Mix(u64);
 
 impl Mix {
     fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        let out = adanav_sim::hash::splitmix64(self.0);
+        self.0 = self.0.wrapping_add(adanav_sim::hash::GOLDEN);
+        out
     }
 
     fn unit(&mut self) -> f64 {

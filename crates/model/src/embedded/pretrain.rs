@@ -1269,29 +1269,12 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
 }
 
 fn append_log(path: &Path, line: &PretrainLog) -> Result<()> {
-    use std::io::Write as _;
-    let json = serde_json::to_string(line).map_err(|e| file_err(path, e))?;
-    let mut f = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(path)
-        .map_err(|e| file_err(path, e))?;
-    writeln!(f, "{json}").map_err(|e| file_err(path, e))
+    adanav_sim::jsonl::append_line(path, line).map_err(|e| file_err(path, e))
 }
 
 fn truncate_log(path: &Path, batches_done: usize) -> Result<()> {
-    let Ok(text) = std::fs::read_to_string(path) else {
-        return Ok(());
-    };
-    let kept: Vec<&str> = text
-        .lines()
-        .filter(|l| serde_json::from_str::<PretrainLog>(l).is_ok_and(|x| x.batch <= batches_done))
-        .collect();
-    let mut body = kept.join("\n");
-    if !body.is_empty() {
-        body.push('\n');
-    }
-    adanav_sim::write_atomic(path, body.as_bytes()).map_err(|e| file_err(path, e))
+    adanav_sim::jsonl::retain_lines(path, |l: &PretrainLog| l.batch <= batches_done)
+        .map_err(|e| file_err(path, e))
 }
 
 #[cfg(test)]

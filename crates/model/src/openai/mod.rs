@@ -78,11 +78,9 @@ pub struct OpenAiModel {
 }
 
 fn seed_of(seed: u64, call: u64) -> u64 {
-    // splitmix64 of (episode seed, call index): a distinct, reproducible seed per call.
-    let mut x = seed ^ call.wrapping_mul(0x9e37_79b9_7f4a_7c15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    x ^ (x >> 31)
+    // splitmix64's finaliser of (episode seed, call index): a distinct, reproducible seed
+    // per call.
+    adanav_sim::hash::mix64(seed ^ call.wrapping_mul(adanav_sim::hash::GOLDEN))
 }
 
 impl OpenAiModel {
