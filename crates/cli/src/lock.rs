@@ -13,11 +13,40 @@
 use std::fs::{File, TryLockError};
 use std::io::{Read, Seek, Write};
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 
 /// File name of the lock inside the directory.
 pub const LOCK_FILE: &str = ".adanav.lock";
+
+/// How long a lock whose holder is exiting is waited for before refusing. A process killed
+/// with SIGKILL keeps its lock until the kernel has closed its files, a few milliseconds
+/// in which a scheduler that requeues a preempted job starts the next `--resume`.
+pub const EXITING_WAIT: Duration = Duration::from_secs(5);
+
+/// Whether process `pid` is on its way out: gone, a zombie, or with SIGKILL pending
+/// (Linux's `/proc/<pid>/status`). Without `/proc` it cannot be told: assumed exiting, so
+/// the lock is waited for the bounded time.
+fn exiting(pid: u32) -> bool {
+    let Ok(status) = std::fs::read_to_string(format!("/proc/{pid}/status")) else {
+        return true;
+    };
+    let field = |name: &str| {
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix(name))
+            .map(str::trim)
+            .unwrap_or("")
+    };
+    let state = field("State:");
+    if state.starts_with('Z') || state.starts_with('X') {
+        return true;
+    }
+    // Signal 9's bit in the pending masks (thread and process).
+    let kill_pending = |mask: &str| u64::from_str_radix(mask, 16).is_ok_and(|m| m & (1 << 8) != 0);
+    kill_pending(field("SigPnd:")) || kill_pending(field("ShdPnd:"))
+}
 
 /// Holds the lock until dropped (the kernel releases it with the file).
 #[derive(Debug)]
@@ -39,28 +68,34 @@ impl DirLock {
             .truncate(false)
             .open(&path)
             .with_context(|| format!("opening the lock file {}", path.display()))?;
-        match file.try_lock() {
-            Ok(()) => {}
-            Err(TryLockError::WouldBlock) => {
-                let mut text = String::new();
-                let _ = file.read_to_string(&mut text);
-                let owner = match text.trim().parse::<u32>() {
-                    Ok(pid) => format!(" (pid {pid})"),
-                    Err(_) => String::new(),
-                };
-                bail!(
-                    "{} is in use by another adanav process{owner}: wait for it or stop it, \
-                     then rerun with --resume",
-                    dir.display()
-                );
-            }
-            Err(TryLockError::Error(e)) => {
-                return Err(e).with_context(|| {
-                    format!(
-                        "locking {} (does this file system support file locks?)",
-                        path.display()
-                    )
-                })
+        let deadline = Instant::now() + EXITING_WAIT;
+        loop {
+            match file.try_lock() {
+                Ok(()) => break,
+                Err(TryLockError::WouldBlock) => {
+                    let mut text = String::new();
+                    let _ = file.rewind().and_then(|()| file.read_to_string(&mut text));
+                    let pid = text.trim().parse::<u32>().ok();
+                    // A live holder is refused at once; a dying one (or one that cannot be
+                    // told) is waited for, a bounded time.
+                    if pid.is_some_and(|p| !exiting(p)) || Instant::now() >= deadline {
+                        let owner = pid.map_or(String::new(), |p| format!(" (pid {p})"));
+                        bail!(
+                            "{} is in use by another adanav process{owner}: wait for it or \
+                             stop it, then rerun with --resume",
+                            dir.display()
+                        );
+                    }
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+                Err(TryLockError::Error(e)) => {
+                    return Err(e).with_context(|| {
+                        format!(
+                            "locking {} (does this file system support file locks?)",
+                            path.display()
+                        )
+                    })
+                }
             }
         }
         file.set_len(0)

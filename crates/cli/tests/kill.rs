@@ -128,6 +128,47 @@ fn a_killed_eval_resumes_to_the_uninterrupted_records() {
     assert_eq!(records(part.path()), want);
 }
 
+/// A `--resume` started the moment its predecessor was SIGKILLed, before the kernel has
+/// closed the dying process's files (as a scheduler requeues a preempted job), is not
+/// refused as "in use": the lock of an exiting holder is waited for, a bounded time. Each
+/// round's next run is limited to the first episode, so it ends quickly once it holds the
+/// lock.
+#[test]
+fn a_resume_right_after_a_kill_waits_for_the_dying_holder() {
+    let (_data, episodes) = dataset(0, 8);
+    let out = tempfile::tempdir().unwrap();
+    let lock = out.path().join(".adanav.lock");
+    let run_json = out.path().join("run.json");
+    for round in 0..4 {
+        let mut holder = eval_cmd(&episodes, out.path(), round > 0).spawn().unwrap();
+        let pid = holder.id().to_string();
+        let t0 = Instant::now();
+        while std::fs::read_to_string(&lock)
+            .map(|t| t.trim() != pid)
+            .unwrap_or(true)
+            || !run_json.is_file()
+        {
+            assert!(
+                t0.elapsed() < Duration::from_secs(60),
+                "the holder never started"
+            );
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        // SIGKILL, and the next run at once: the holder is not reaped (not even waited for).
+        holder.kill().unwrap();
+        let mut next = eval_cmd(&episodes, out.path(), true);
+        next.args(["--limit", "1"]);
+        let o = next.output().unwrap();
+        let _ = holder.wait();
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !e.contains("in use"),
+            "round {round}: refused as in use: {e}"
+        );
+        assert!(o.status.success(), "round {round}: {e}");
+    }
+}
+
 /// A pretraining config of the tiny architecture on `episodes` (train split).
 fn pretrain_config(dir: &Path, episodes: &Path) -> PathBuf {
     let p = dir.join("pretrain.toml");
