@@ -48,17 +48,36 @@ fn exiting(pid: u32) -> bool {
     kill_pending(field("SigPnd:")) || kill_pending(field("ShdPnd:"))
 }
 
-/// Holds the lock until dropped (the kernel releases it with the file).
+/// Holds the lock until dropped (the kernel releases it with the file). A directory the
+/// lock created that holds nothing but the lock file when it is dropped (a run that failed
+/// before writing anything) is removed: a refused run leaves nothing behind.
 #[derive(Debug)]
 pub struct DirLock {
     _file: File,
     path: PathBuf,
+    created: bool,
+}
+
+impl Drop for DirLock {
+    fn drop(&mut self) {
+        let Some(dir) = self.path.parent().filter(|_| self.created) else {
+            return;
+        };
+        let only_lock = std::fs::read_dir(dir)
+            .map(|d| d.flatten().all(|e| e.file_name() == LOCK_FILE))
+            .unwrap_or(false);
+        if only_lock {
+            let _ = std::fs::remove_file(&self.path);
+            let _ = std::fs::remove_dir(dir);
+        }
+    }
 }
 
 impl DirLock {
     /// Locks `dir` (created if missing) for this process; an error names the directory and
     /// the PID that holds it.
     pub fn acquire(dir: &Path) -> anyhow::Result<DirLock> {
+        let created = !dir.exists();
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let path = dir.join(LOCK_FILE);
         let mut file = std::fs::OpenOptions::new()
@@ -102,7 +121,11 @@ impl DirLock {
             .and_then(|()| file.rewind())
             .and_then(|()| writeln!(file, "{}", std::process::id()))
             .with_context(|| format!("writing {}", path.display()))?;
-        Ok(DirLock { _file: file, path })
+        Ok(DirLock {
+            _file: file,
+            path,
+            created,
+        })
     }
 
     /// The lock file.

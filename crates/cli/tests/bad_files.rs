@@ -242,11 +242,9 @@ fn missing_inputs_and_bad_triggers_are_errors_that_say_what_to_do() {
     ] {
         assert!(e.contains(v), "{v} missing: {e}");
     }
-    // Nothing was left behind for runs that could not start.
-    for o in ["o1", "o2", "o3"] {
-        let left: Vec<_> = std::fs::read_dir(dir.path().join(o))
-            .map(|d| d.flatten().map(|e| e.file_name()).collect())
-            .unwrap_or_default();
-        assert!(left.iter().all(|n| n != "records.jsonl"), "{o}: {left:?}");
+    // Nothing is left behind by runs that could not start, not even a lock file (o4 took
+    // the lock before its trigger was refused).
+    for o in ["o1", "o2", "o3", "o4"] {
+        assert!(!dir.path().join(o).exists(), "{o} was left behind");
     }
 }
