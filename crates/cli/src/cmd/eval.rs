@@ -34,7 +34,8 @@ use crate::pairing::ModelChoice;
 pub enum ModelArg {
     /// An OpenAI-compatible server (vLLM, SGLang, llama.cpp, Ollama).
     Openai,
-    /// The embedded VLA (candle, CPU), loaded from --checkpoint.
+    /// The embedded VLA on the CPU (the host inference engine; candle for training), from
+    /// --checkpoint or the default pairing.
     Embedded,
 }
 
