@@ -58,11 +58,19 @@ const EMBEDDED: &[(&str, Files)] = &[
     ),
 ];
 
-/// The committed UAR blocks of `adanav demo` ([`crate::study::COMMITTED_UAR`]), compiled in
+/// The committed UAR blocks of the full-size study with the default pairing (relative to
+/// the repository root).
+pub const COMMITTED_UAR: &str = "models/uar-phase10";
+
+/// The file in a committed UAR directory that says how its blocks were trained (command,
+/// config, seed, time) and for which model (`model_id`, the model's identity digest).
+pub const PROVENANCE_FILE: &str = "provenance.json";
+
+/// The committed UAR blocks of `adanav demo` ([`COMMITTED_UAR`]), compiled in
 /// like the checkpoints (80 KB); each arm's `checkpoint.json` after its files, and the
 /// provenance last.
 const EMBEDDED_UAR: (&str, Files) = (
-    crate::study::COMMITTED_UAR,
+    COMMITTED_UAR,
     &[
         (
             "main/uar-000050.safetensors",

@@ -13,6 +13,7 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 mod cmd;
 mod default_model;
+mod flags;
 mod lock;
 mod pairing;
 mod study;

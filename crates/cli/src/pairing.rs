@@ -68,7 +68,7 @@ pub struct ModelChoice {
     /// Enabled reasoning modes (default: the pairing's with --model embedded, all three
     /// with --model openai).
     #[arg(long, value_enum)]
-    pub modes: Option<crate::cmd::eval::ModesArg>,
+    pub modes: Option<crate::flags::ModesArg>,
     /// Decode the clause a reasoning text names after "now :" as a verbatim span of the
     /// instruction, chosen by the model (embedded model only; see
     /// adanav_model::embedded::span; on in the default pairing).
@@ -91,7 +91,7 @@ impl ModelChoice {
     /// a served VLM.
     pub fn modes(&self, embedded: bool) -> ModeSetKind {
         match (self.modes, embedded) {
-            (Some(m), _) => crate::cmd::eval::modes_kind(m),
+            (Some(m), _) => crate::flags::modes_kind(m),
             (None, true) => self.pairing.modes(),
             (None, false) => ModeSetKind::All,
         }

@@ -28,6 +28,7 @@ pub mod dtw;
 pub mod error;
 pub mod geodesic;
 pub mod measures;
+pub mod missing;
 pub mod record;
 pub mod score;
 pub mod score_report;

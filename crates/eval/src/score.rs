@@ -29,6 +29,7 @@ use crate::dtw::euclidean;
 use crate::error::{EvalError, Result};
 use crate::geodesic::GeodesicScenes;
 use crate::measures::{EpisodeMeasures, MeasureConfig};
+pub use crate::missing::MissingPolicy;
 use crate::record::{non_finite, EpisodeRecord, StepRecord};
 use crate::score_report::{ScoreReport, StartMismatch};
 
@@ -68,27 +69,6 @@ pub struct NonFinite(#[serde(with = "non_finite")] pub f64);
 
 /// A whole trajectories file: episode id -> entries.
 pub type Trajectories = BTreeMap<String, Vec<TrajectoryEntry>>;
-
-/// What to do with episodes that have no trajectory.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum MissingPolicy {
-    /// Score them as an agent that stayed at the reset position without STOP; list them.
-    #[default]
-    Reset,
-    /// Fail with [`EvalError::MissingTrajectories`].
-    Error,
-}
-
-impl MissingPolicy {
-    /// Name as written in reports.
-    pub fn name(self) -> &'static str {
-        match self {
-            MissingPolicy::Reset => "reset",
-            MissingPolicy::Error => "error",
-        }
-    }
-}
 
 /// Settings of a scoring run.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]

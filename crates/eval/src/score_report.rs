@@ -15,8 +15,8 @@ use crate::aggregate::{Aggregate, Aggregation, MetricMean};
 use crate::distance::DistanceKind;
 use crate::dtw::DtwVariant;
 use crate::error::{EvalError, Result};
+use crate::missing::MissingPolicy;
 use crate::record::{EpisodeMetrics, EpisodeRecord};
-use crate::score::MissingPolicy;
 
 /// A trajectory whose first entry is not at the episode's start position.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

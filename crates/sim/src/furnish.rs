@@ -15,7 +15,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::collision::Shape;
 use crate::house::{ColorName, Footprint, House, Landmark, LandmarkCategory, Rect, RoomKind};
-use crate::housegen::HouseConfig;
+use crate::house_config::HouseConfig;
 
 use ColorName as C;
 use LandmarkCategory as L;

@@ -17,6 +17,7 @@ mod furnish;
 pub mod geodesic;
 pub mod hash;
 pub mod house;
+pub mod house_config;
 pub mod housegen;
 pub mod instruction;
 pub mod jsonl;

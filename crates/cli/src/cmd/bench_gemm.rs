@@ -1,7 +1,7 @@
 //! `adanav bench-gemm`: what the machine can do in f32 matrix products at the embedded
 //! model's shapes, the yardstick for the agent loop's FLOP rate (`adanav bench-model`
 //! reports the FLOPs of every call). Two kernels: the engine's own
-//! ([`adanav_model::embedded::engine::matmul`], which the agent loop runs) and candle's
+//! ([`adanav_model::embedded::gemm::matmul`], which the agent loop runs) and candle's
 //! (the `gemm` crate, which pretraining runs), each on one core and on every core at once
 //! (one independent product per thread, the way slot threads use the cores). A large
 //! square product gives the practical peak the shapes are compared with.
@@ -75,7 +75,7 @@ fn measure(what: &str, m: usize, k: usize, n: usize, args: &Args, threads: usize
     let flops = 2.0 * (m * k * n) as f64;
     let engine = || {
         let mut out = vec![0f32; m * n];
-        adanav_model::embedded::engine::matmul(&x, m, k, &wt, n, &mut out);
+        adanav_model::embedded::gemm::matmul(&x, m, k, &wt, n, &mut out);
         std::hint::black_box(&out);
     };
     let dev = candle_core::Device::Cpu;
@@ -107,7 +107,7 @@ pub fn peak_gflops(seconds: f64) -> f64 {
     let (x, wt) = (data(n * n, 1), data(n * n, 2));
     rate(1, seconds, 2.0 * (n * n * n) as f64, &|| {
         let mut out = vec![0f32; n * n];
-        adanav_model::embedded::engine::matmul(&x, n, n, &wt, n, &mut out);
+        adanav_model::embedded::gemm::matmul(&x, n, n, &wt, n, &mut out);
         std::hint::black_box(&out);
     })
 }

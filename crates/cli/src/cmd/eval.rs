@@ -11,7 +11,6 @@ use anyhow::{bail, Context};
 use clap::ValueEnum;
 
 use adanav::{Calibration, ModeSetKind, PriorConfig, TriggerKind};
-use adanav_eval::ReasoningMode;
 use adanav_model::budget::{calibrate_threshold, BudgetPoint};
 use adanav_model::embedded::GenerationConfig;
 use adanav_model::eval_run::StepThroughput;
@@ -27,6 +26,7 @@ use super::openai_args::{sim_config, OpenAiArgs};
 /// The committed embedded-model checkpoint (found wherever the binary runs; see
 /// [`crate::default_model`]).
 pub use crate::default_model::DEFAULT_CHECKPOINT;
+use crate::flags::{parse_reasoning_text, PriorUnitsArg, BUDGET_FILE};
 use crate::pairing::ModelChoice;
 
 /// Base model.
@@ -37,21 +37,6 @@ pub enum ModelArg {
     /// The embedded VLA on the CPU (the host inference engine; candle for training), from
     /// --checkpoint or the default pairing.
     Embedded,
-}
-
-/// Enabled reasoning modes.
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum ModesArg {
-    /// Description, summary and error correction.
-    All,
-    /// Description only.
-    Description,
-    /// Summary only.
-    Summary,
-    /// Error correction only.
-    ErrorCorrection,
-    /// The generic control prompt only.
-    Generic,
 }
 
 /// Arguments of `adanav eval`.
@@ -133,9 +118,6 @@ fn existing_splits(data: &Path) -> Vec<String> {
     have.sort();
     have
 }
-
-/// The file of a budget search in an output directory.
-pub const BUDGET_FILE: &str = "budget.json";
 
 /// Sets `opts.policy`'s threshold for `args.budget`: read from `<out>/budget.json` when
 /// resuming a run that has one, else searched on the budget split with `model` over
@@ -273,20 +255,6 @@ impl TriggerFlags {
         }
         Ok(())
     }
-}
-
-/// The prior's units with `--reasoning prior --calibration`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum PriorUnitsArg {
-    /// delta 1 and sigma 0.75 calibrated spreads (the default).
-    Spread,
-    /// delta 0.2 and sigma 0.15 nats (the paper's literal values).
-    Nats,
-}
-
-/// `--reasoning-text`: model, oracle or oracle:Q.
-pub fn parse_reasoning_text(s: &str) -> Result<ReasoningText, String> {
-    s.parse()
 }
 
 /// Run the subcommand.
@@ -465,16 +433,6 @@ fn write_json<T: serde::Serialize>(path: &std::path::Path, v: &T) -> anyhow::Res
     let json = serde_json::to_string_pretty(v)?;
     adanav_sim::write_atomic(path, json.as_bytes())
         .with_context(|| format!("writing {}", path.display()))
-}
-
-pub(crate) fn modes_kind(m: ModesArg) -> ModeSetKind {
-    match m {
-        ModesArg::All => ModeSetKind::All,
-        ModesArg::Description => ModeSetKind::Single(ReasoningMode::Description),
-        ModesArg::Summary => ModeSetKind::Single(ReasoningMode::Summary),
-        ModesArg::ErrorCorrection => ModeSetKind::Single(ReasoningMode::ErrorCorrection),
-        ModesArg::Generic => ModeSetKind::Generic,
-    }
 }
 
 /// The trigger of `--reasoning` (with `--uar` / `--calibration`) and the modes, as

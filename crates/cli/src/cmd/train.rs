@@ -69,7 +69,7 @@ pub struct Args {
     /// Whose reasoning text the rollouts reason with: `model` (its own), `oracle`
     /// (privileged ground truth: a reasoner of known value, to test the trigger's learning)
     /// or `oracle:Q` (the model's own with probability Q per call). Embedded model only.
-    #[arg(long, default_value = "model", value_parser = super::eval::parse_reasoning_text)]
+    #[arg(long, default_value = "model", value_parser = crate::flags::parse_reasoning_text)]
     pub reasoning_text: ReasoningText,
 }
 

@@ -315,7 +315,7 @@ pub struct StudyOverrides {
     /// `nats`: the prior's delta 0.2 and sigma 0.15 in nats, as the paper states them,
     /// instead of the config's (by default 1 and 0.75 calibrated spreads); implies --retrain.
     #[arg(long, value_enum)]
-    pub prior_units: Option<crate::cmd::eval::PriorUnitsArg>,
+    pub prior_units: Option<crate::flags::PriorUnitsArg>,
     /// Train the UAR blocks instead of evaluating the committed ones (at the config's size).
     #[arg(long)]
     pub retrain: bool,
@@ -323,7 +323,7 @@ pub struct StudyOverrides {
     /// ground truth, a reasoner of known value; the report says so) or `oracle:Q` (each
     /// call's text the model's own with probability Q). Overrides the config's
     /// `reasoning_text`.
-    #[arg(long, value_parser = crate::cmd::eval::parse_reasoning_text)]
+    #[arg(long, value_parser = crate::flags::parse_reasoning_text)]
     pub reasoning_text: Option<ReasoningText>,
 }
 
@@ -342,12 +342,12 @@ impl StudyOverrides {
             let tau0 = cfg.train.prior.tau0;
             // The sweeps of `ablate` follow the units (the paper's values in nats).
             (cfg.train.prior, cfg.ablate.deltas, cfg.ablate.sigmas) = match u {
-                crate::cmd::eval::PriorUnitsArg::Spread => (
+                crate::flags::PriorUnitsArg::Spread => (
                     PriorConfig::in_spreads(),
                     AblateConfig::default().deltas,
                     AblateConfig::default().sigmas,
                 ),
-                crate::cmd::eval::PriorUnitsArg::Nats => (
+                crate::flags::PriorUnitsArg::Nats => (
                     PriorConfig::default(),
                     vec![0.1, 0.2, 0.3],
                     vec![0.05, 0.10, 0.15, 0.20, 0.25, 0.30],
@@ -411,13 +411,7 @@ pub fn parse_config(text: &str) -> anyhow::Result<StudyConfig> {
     Ok(user.try_into()?)
 }
 
-/// The committed UAR blocks of the full-size study with the default pairing (relative to
-/// the repository root).
-pub const COMMITTED_UAR: &str = "models/uar-phase10";
-
-/// The file in a committed UAR directory that says how its blocks were trained (command,
-/// config, seed, time) and for which model (`model_id`, the model's identity digest).
-pub const PROVENANCE_FILE: &str = "provenance.json";
+pub use crate::default_model::{COMMITTED_UAR, PROVENANCE_FILE};
 
 /// Runs `$body` with `$model` bound to the study's model as the reasoner its config names
 /// (the model itself, or the model with the oracle's texts) and `$source` to the matching
@@ -716,7 +710,7 @@ impl Study {
         episodes: usize,
     ) -> anyhow::Result<BudgetPoint> {
         let dir = self.dir.join("eval").join(dir_name(name));
-        let file = dir.join(crate::cmd::eval::BUDGET_FILE);
+        let file = dir.join(crate::flags::BUDGET_FILE);
         if file.is_file() {
             let text = std::fs::read_to_string(&file)
                 .with_context(|| format!("reading {}", file.display()))?;

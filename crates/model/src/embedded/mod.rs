@@ -12,6 +12,7 @@ pub mod attention;
 pub mod checkpoint;
 pub mod config;
 pub mod engine;
+pub mod gemm;
 pub mod model;
 pub mod ops;
 pub mod oracle;

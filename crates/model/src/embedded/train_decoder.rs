@@ -1,6 +1,6 @@
 //! The decoder's training pass on the host: the forward pass over packed rows (each
 //! sequence's real positions only, no padding) keeping the activations, and the analytic
-//! backward pass, with the engine's matrix kernel ([`super::engine::matmul`]) and the host
+//! backward pass, with the engine's matrix kernel ([`super::gemm::matmul`]) and the host
 //! attention ([`super::attention`]). Pretraining runs the embeddings, the frame encoder and
 //! the losses in candle, and the decoder here (the "host pass" of
 //! [`super::vla::Vla::loss_copy_host`]).
@@ -21,7 +21,7 @@
 use rayon::prelude::*;
 
 use super::attention::{self, Probs, SeqRows};
-use super::engine::matmul;
+use super::gemm::matmul;
 use super::ops::{layer_norm_row_backward, layer_norm_stats};
 use super::transformer::Decoder;
 use crate::error::{ModelError, Result};
