@@ -79,6 +79,8 @@ enum Command {
 }
 
 /// The benchmarks.
+// Parsed once per process: the size of the largest flag set does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand)]
 enum Bench {
     /// The simulator (step + render throughput, geodesic field, generation).
