@@ -106,6 +106,25 @@ fn int_label(v: &f64) -> String {
     }
 }
 
+/// Tick label of a log axis: 1, 2 and 5 times a power of ten, blank elsewhere (the ticks
+/// between would crowd each decade).
+fn log_label(v: &f64) -> String {
+    if *v <= 0.0 {
+        return String::new();
+    }
+    let decade = 10f64.powf(v.log10().floor());
+    let mantissa = v / decade;
+    if [1.0, 2.0, 5.0].iter().any(|m| (mantissa - m).abs() < 1e-6) {
+        if *v >= 1.0 {
+            format!("{v:.0}")
+        } else {
+            format!("{v}")
+        }
+    } else {
+        String::new()
+    }
+}
+
 /// Legend entry shape: a short line in `c`.
 fn legend_line(c: RGBColor) -> impl Fn((i32, i32)) -> PathElement<(i32, i32)> {
     move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3))
@@ -351,6 +370,8 @@ pub fn plot_frontier(
             .configure_mesh()
             .x_desc("reasoning calls per episode (log scale)")
             .y_desc("SR (%)")
+            .x_label_formatter(&log_label)
+            .light_line_style(WHITE)
             .axis_desc_style((FAMILY, 16))
             .label_style((FAMILY, 13))
             .draw()?;
