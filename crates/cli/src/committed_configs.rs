@@ -1,4 +1,4 @@
-//! Every config file under `configs/` and `experiments/configs/` parses into its type (a
+//! Every config file under `configs/`, `configs/pretrain-chain/` and `experiments/configs/` parses into its type (a
 //! typo in a committed config would otherwise surface only when its long run starts).
 //! Files are found by name, so a new config is covered without a new line here.
 
@@ -14,13 +14,17 @@ fn config(name: &str) -> PathBuf {
     dir("configs").join(name)
 }
 
+fn chain(name: &str) -> PathBuf {
+    dir("configs/pretrain-chain").join(name)
+}
+
 fn experiment(name: &str) -> PathBuf {
     dir("experiments/configs").join(name)
 }
 
 /// Every `.toml` under both folders, sorted.
 fn all() -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = ["configs", "experiments/configs"]
+    let mut v: Vec<PathBuf> = ["configs", "configs/pretrain-chain", "experiments/configs"]
         .iter()
         .flat_map(|d| std::fs::read_dir(dir(d)).unwrap())
         .map(|e| e.unwrap().path())
@@ -137,18 +141,15 @@ fn configs_say_what_their_runs_did() {
     let dagger = read(experiment("pretrain-dagger.toml"));
     assert!(dagger.policy_from.is_some() && dagger.sample_stop);
     assert_eq!(
-        read(config("pretrain-phase3.toml")).trajectory.stop_radius,
+        read(chain("pretrain-phase3.toml")).trajectory.stop_radius,
         Some(1.5)
     );
     assert_eq!(
         read(experiment("pretrain-phase5.toml")).reason_off_track_share,
         Some(0.6)
     );
-    assert_eq!(
-        read(config("pretrain-phase6.toml")).model.reason_actions,
-        48
-    );
-    let phase9 = read(config("pretrain-phase9.toml"));
+    assert_eq!(read(chain("pretrain-phase6.toml")).model.reason_actions, 48);
+    let phase9 = read(chain("pretrain-phase9.toml"));
     assert!(phase9.model.copy_head);
     assert_eq!(phase9.memory_swap_prob, Some(0.3));
     assert_eq!(phase9.reason_memory_previous_prob, Some(0.6));
@@ -159,5 +160,5 @@ fn configs_say_what_their_runs_did() {
     let r = read(experiment("pretrain-reasoner.toml"));
     assert_eq!((r.model.n_layers, r.model.reason_history), (12, 16));
     assert_eq!((r.action_samples, r.aux_vision_weight), (0, 0.0));
-    assert!(r.model.grows(&read(config("pretrain-phase10.toml")).model));
+    assert!(r.model.grows(&read(chain("pretrain-phase10.toml")).model));
 }
