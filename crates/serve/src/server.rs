@@ -235,7 +235,7 @@ async fn not_found() -> ApiError {
     ApiError::new(
         404,
         "not_found",
-        "no such endpoint (see the README's API section)",
+        "no such endpoint (see docs/ROBOTS.md, the native API)",
     )
 }
 
