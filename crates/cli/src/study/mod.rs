@@ -34,7 +34,9 @@ use adanav::{
 use adanav_eval::EpisodeRecord;
 use adanav_model::budget::{calibrate_threshold, BudgetPoint};
 use adanav_model::embedded::{EmbeddedModel, GenerationConfig};
-use adanav_model::eval_run::{read_records, run_eval_in, EvalOptions, LearnedPolicy, Reasoning};
+use adanav_model::eval_run::{
+    read_records, run_eval_in, AgentSpec, EvalOptions, LearnedPolicy, Reasoning,
+};
 use adanav_model::oracle_reasoning::{
     OracleEnvSource, OracleReasoner, ReasoningText, REASONING_TEXT_FILE,
 };
@@ -733,22 +735,14 @@ impl Study {
             .with_context(|| format!("reading {}", path.display()))?
             .episodes;
         eps.truncate(episodes);
-        let spec = EvalOptions {
-            episodes: path.clone(),
-            gt: None,
-            out: dir.clone(),
+        let spec = AgentSpec {
             reasoning: Reasoning::None,
             modes,
-            limit: None,
-            batch: self.cfg.batch,
-            resume: false,
-            seed: self.cfg.seed,
-            parse_fallback: ParserConfig::default().fallback.action(),
-            sim: self.sim_config(),
             policy: Some(policy.clone()),
-            model_id: serde_json::Value::Null,
-        }
-        .agent_spec();
+            sim: self.sim_config(),
+            parse_fallback: ParserConfig::default().fallback.action(),
+            seed: self.cfg.seed,
+        };
         let (sim, batch) = (self.sim_config(), self.cfg.batch);
         let t = Instant::now();
         let b = bar(

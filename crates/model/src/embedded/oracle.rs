@@ -261,25 +261,34 @@ fn room_sentence(input: &OracleInput) -> String {
     }
 }
 
-fn landmark_sentence(input: &OracleInput, cfg: &OracleConfig) -> String {
+/// Whether a visible landmark is big and near enough to be mentioned.
+fn mentioned(v: &adanav_sim::render::VisibleLandmark, cfg: &OracleConfig) -> bool {
+    v.fraction >= cfg.min_landmark_fraction && v.min_depth <= cfg.max_landmark_depth
+}
+
+/// Where a landmark at `bearing` (radians, positive to the left) is: ahead within
+/// `ahead_bearing_deg`, else on my left or right.
+fn side(bearing: f64, cfg: &OracleConfig) -> &'static str {
     let ahead = cfg.ahead_bearing_deg.to_radians();
+    if bearing > ahead {
+        "on my left"
+    } else if bearing < -ahead {
+        "on my right"
+    } else {
+        "ahead"
+    }
+}
+
+fn landmark_sentence(input: &OracleInput, cfg: &OracleConfig) -> String {
     let seen: Vec<String> = input
         .frame
         .visible_landmarks()
         .into_iter()
-        .filter(|v| {
-            v.fraction >= cfg.min_landmark_fraction && v.min_depth <= cfg.max_landmark_depth
-        })
+        .filter(|v| mentioned(v, cfg))
         .filter_map(|v| input.house.landmarks.get(v.id).map(|l| (v, l)))
         .take(cfg.max_landmarks)
         .map(|(v, l)| {
-            let dir = if v.bearing > ahead {
-                "on my left"
-            } else if v.bearing < -ahead {
-                "on my right"
-            } else {
-                "ahead"
-            };
+            let dir = side(v.bearing, cfg);
             format!("the {} {} {dir}", l.color.name(), l.category.name())
         })
         .collect();
@@ -321,20 +330,14 @@ fn goal_sentence(input: &OracleInput, cfg: &OracleConfig) -> String {
     else {
         return NONE.to_string();
     };
-    let ahead = cfg.ahead_bearing_deg.to_radians();
-    match input.frame.visible_landmarks().into_iter().find(|v| {
-        v.id == target.id
-            && v.fraction >= cfg.min_landmark_fraction
-            && v.min_depth <= cfg.max_landmark_depth
-    }) {
+    match input
+        .frame
+        .visible_landmarks()
+        .into_iter()
+        .find(|v| v.id == target.id && mentioned(v, cfg))
+    {
         Some(v) => {
-            let dir = if v.bearing > ahead {
-                "on my left"
-            } else if v.bearing < -ahead {
-                "on my right"
-            } else {
-                "ahead"
-            };
+            let dir = side(v.bearing, cfg);
             let metres = v.min_depth.round().clamp(1.0, 5.0) as u32;
             format!(
                 "i see the {} {} {dir} {metres} .",
