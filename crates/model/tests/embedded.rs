@@ -1163,3 +1163,190 @@ fn a_budget_threshold_gives_the_asked_rate_on_its_calibration_episodes() {
         .to_string();
     assert!(e.contains("budget"), "{e}");
 }
+
+/// Self-taught texts, the pass itself: each example gets one score per sample and one for
+/// the oracle's text; a text is kept exactly when the best sample scores at least the
+/// oracle's, the kept text is that best sample (its score recomputed), and the same
+/// generator seed gives the same outcome.
+#[test]
+fn self_taught_pass_keeps_the_best_own_text_only_when_it_is_as_useful_as_the_oracles() {
+    use adanav_model::embedded::self_taught::{
+        self_taught_pass, usefulness, ActionCheck, SelfTaughtConfig, SelfTaughtExample,
+    };
+    use rand::SeedableRng;
+    let net = tiny(5);
+    let special = *net.tokenizer.special();
+    let frames: Vec<_> = (0..3).map(|s| test_frame(32, 32, s)).collect();
+    let refs: Vec<_> = frames.iter().collect();
+    let px = net.vla.vision().pixels(&refs, net.vla.device()).unwrap();
+    let ft = net.vla.vision().forward(&px).unwrap();
+    let instruction = net.tokenizer.encode(CORPUS[0]).unwrap();
+    let at = |f: usize| FrameRef { frame: f, step: f };
+    let prompt = build_prompt(
+        &special,
+        &instruction,
+        &Memory::default(),
+        &[],
+        &[at(0)],
+        at(1),
+        Task::Reason(ReasoningMode::Summary),
+    );
+    let check = |f: usize, text: &str| ActionCheck {
+        history: vec![at(0)],
+        current: at(f),
+        target: net.tokenizer.encode(text).unwrap(),
+    };
+    let example = |oracle: Vec<u32>| SelfTaughtExample {
+        reason: 0,
+        instruction: instruction.clone(),
+        mode: ReasoningMode::Summary,
+        prompt: prompt.clone(),
+        oracle,
+        checks: vec![check(1, "move forward 25 cm"), check(2, "stop")],
+    };
+    let cfg = SelfTaughtConfig {
+        samples: 5,
+        ..SelfTaughtConfig::default()
+    };
+    let oracle = net.tokenizer.encode(CORPUS[9]).unwrap();
+    // The best of many samples becomes the oracle's text of a second example, so one of the
+    // two examples is likely kept and the other likely not; the rule holds either way.
+    let wide = SelfTaughtConfig {
+        samples: 24,
+        ..cfg.clone()
+    };
+    let first = self_taught_pass(
+        &net,
+        &wide,
+        &[example(oracle.clone())],
+        &ft,
+        &mut rand_chacha::ChaCha8Rng::seed_from_u64(1),
+    )
+    .unwrap();
+    let strong = first[0].kept.clone().unwrap_or(oracle.clone());
+    let examples = [example(oracle), example(strong)];
+    let run = |seed: u64| {
+        self_taught_pass(
+            &net,
+            &cfg,
+            &examples,
+            &ft,
+            &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed),
+        )
+        .unwrap()
+    };
+    let out = run(9);
+    assert_eq!(out.len(), 2);
+    for (ex, o) in examples.iter().zip(&out) {
+        assert_eq!(o.sample_scores.len(), 5);
+        assert!(o.oracle_score.is_finite() && o.oracle_score < 0.0, "{o:?}");
+        let oracle_score = usefulness(&net, ex, &ex.oracle, &ft).unwrap();
+        assert_eq!(o.oracle_score, oracle_score);
+        let best = o
+            .sample_scores
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
+        assert_eq!(o.kept.is_some(), best >= o.oracle_score, "{o:?}");
+        if let Some(text) = &o.kept {
+            assert_eq!(usefulness(&net, ex, text, &ft).unwrap(), best);
+        }
+    }
+    assert_eq!(run(9), out, "the same seed gave another outcome");
+    assert_ne!(
+        run(10)[0].sample_scores,
+        out[0].sample_scores,
+        "another seed drew the same texts"
+    );
+}
+
+/// Self-taught texts in pretraining: at most `per_batch` reasoning examples per batch are
+/// scored, the log counts them and the kept ones, a resumed run is bit-identical, the
+/// option changes what is learned, a run without it logs nothing of it, and a bad setting
+/// is refused by name.
+#[test]
+fn pretrain_with_self_taught_texts_counts_them_and_resumes_exactly() {
+    use adanav_model::embedded::pretrain::{pretrain, PretrainConfig, PretrainOptions, LOG_FILE};
+    use adanav_model::embedded::self_taught::SelfTaughtConfig;
+    let data = train_set(3);
+    let mut model = VlaConfig::tiny();
+    model.image_width = 32;
+    model.copy_head = true;
+    model.max_reason_tokens = 6;
+    let base = PretrainConfig {
+        episodes: data.path().join("r2r/train/train.json.gz"),
+        model,
+        epochs: 1,
+        trajectories_per_batch: 2,
+        action_samples: 3,
+        reason_samples: 4,
+        warmup_batches: 1,
+        checkpoint_every: 1,
+        log_every: 1,
+        ..PretrainConfig::default()
+    };
+    let taught = PretrainConfig {
+        self_taught: Some(SelfTaughtConfig {
+            per_batch: 3,
+            samples: 3,
+            modes: ReasoningMode::ALL.to_vec(),
+            ..SelfTaughtConfig::default()
+        }),
+        ..base.clone()
+    };
+    let run = |cfg: &PretrainConfig, out: &std::path::Path, resume: bool, max: Option<usize>| {
+        pretrain(
+            cfg,
+            &PretrainOptions {
+                out: out.to_path_buf(),
+                resume,
+                max_batches_this_call: max,
+                progress: &|_| {},
+                provenance: serde_json::Value::Null,
+            },
+        )
+    };
+    let a = tempfile::tempdir().unwrap();
+    assert!(run(&taught, a.path(), false, None).unwrap().finished);
+    let log = std::fs::read_to_string(a.path().join(LOG_FILE)).unwrap();
+    let lines: Vec<serde_json::Value> = log
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2, "{log}");
+    let mut kept = 0;
+    for l in &lines {
+        // The cap binds: 2 trajectories x 4 reasoning examples want 8.
+        assert_eq!(l["self_taught"], 3, "{log}");
+        let k = l["self_taught_kept"].as_u64().unwrap_or(0);
+        let d = l["self_taught_differ"].as_u64().unwrap_or(0);
+        assert!(d <= k && k <= 3, "{log}");
+        kept += k;
+    }
+    let b = tempfile::tempdir().unwrap();
+    run(&taught, b.path(), false, Some(1)).unwrap();
+    assert!(run(&taught, b.path(), true, None).unwrap().finished);
+    let weights = |d: &std::path::Path| std::fs::read(d.join("model.safetensors")).unwrap();
+    assert!(
+        weights(a.path()) == weights(b.path()),
+        "resumed weights differ"
+    );
+    let c = tempfile::tempdir().unwrap();
+    run(&base, c.path(), false, None).unwrap();
+    let plain = std::fs::read_to_string(c.path().join(LOG_FILE)).unwrap();
+    assert!(!plain.contains("self_taught"), "{plain}");
+    // A random tiny network's samples beat the oracle's text somewhere (6 examples, 3
+    // samples each), and the examples it then trains on differ.
+    assert!(kept > 0, "{log}");
+    assert!(weights(a.path()) != weights(c.path()));
+    let bad = PretrainConfig {
+        self_taught: Some(SelfTaughtConfig {
+            samples: 0,
+            ..SelfTaughtConfig::default()
+        }),
+        ..base.clone()
+    };
+    let d = tempfile::tempdir().unwrap();
+    let e = run(&bad, d.path(), false, None).unwrap_err().to_string();
+    assert!(e.contains("samples") && e.contains("[self_taught]"), "{e}");
+}

@@ -18,6 +18,7 @@ pub mod ops;
 pub mod oracle;
 pub mod pretrain;
 pub mod prompt;
+pub mod self_taught;
 pub mod span;
 pub mod tokenizer;
 pub mod train_decoder;

@@ -44,6 +44,7 @@ use super::prompt::{
     action_history_ids, action_window, build_prompt, history_indices, prompt_len, FrameRef, Memory,
     Task, INSTRUCTION_START,
 };
+use super::self_taught::{self_taught_pass, ActionCheck, SelfTaughtConfig, SelfTaughtExample};
 use super::span::SpanConstraint;
 use super::tokenizer::VlaTokenizer;
 use super::train_decoder::HostDecoder;
@@ -63,6 +64,8 @@ pub const OPTIMIZER_FILE: &str = "optimizer.safetensors";
 pub const STATE_FILE: &str = "pretrain_state.json";
 /// Training log (one JSON object per logged batch).
 pub const LOG_FILE: &str = "pretrain_log.jsonl";
+/// Stream constant of the self-taught samples' generator (apart from the batch's).
+const SELF_TAUGHT_STREAM: u64 = 0x5e1f_7a06_c0de_0001;
 
 /// Settings of `adanav pretrain` (`configs/pretrain.toml`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -152,6 +155,11 @@ pub struct PretrainConfig {
     /// The modes whose memory texts may be the model's own (default all four; the default
     /// pairing reasons in the summary mode only, so its memory holds only summaries).
     pub memory_own_modes: Vec<ReasoningMode>,
+    /// Self-taught reasoning targets (`[self_taught]`, see [`super::self_taught`]): some
+    /// reasoning examples learn the model's own sampled text instead of the oracle's when
+    /// the action head acts at least as well reading it; unset: never (default).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub self_taught: Option<SelfTaughtConfig>,
     /// Weight of the auxiliary per-patch depth and scene-class loss on the frame encoder
     /// (privileged simulator channels, training only; 0 disables; default 0.5).
     pub aux_vision_weight: f64,
@@ -201,6 +209,7 @@ impl Default for PretrainConfig {
             memory_own_prob: None,
             memory_own_per_batch: 16,
             memory_own_modes: ReasoningMode::ALL.to_vec(),
+            self_taught: None,
             aux_vision_weight: 0.5,
             aux_action_weight: 0.5,
             lr: 1.5e-3,
@@ -255,6 +264,16 @@ pub struct PretrainLog {
     /// How many of them differ from the oracle's text they replaced.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub own_texts_differ: usize,
+    /// Self-taught texts: reasoning examples whose own samples were scored over the logged
+    /// batches (0 when `[self_taught]` is unset).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub self_taught: usize,
+    /// How many of them kept an own text as the target.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub self_taught_kept: usize,
+    /// How many kept texts differ from the oracle's.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub self_taught_differ: usize,
 }
 
 fn is_zero(n: &usize) -> bool {
@@ -492,6 +511,8 @@ struct Batch {
     reason_traj: Vec<usize>,
     /// The own texts to generate before the loss (on-policy memory, `memory_own_prob`).
     own: Vec<OwnText>,
+    /// The reasoning examples that may learn an own text (`self_taught`).
+    taught: Vec<SelfTaughtExample>,
 }
 
 /// One memory text of an action example to be replaced by the model's own.
@@ -577,6 +598,7 @@ fn build_batch(
     let mut reason: Examples = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut reason_traj = Vec::new();
     let mut own = Vec::new();
+    let mut taught = Vec::new();
     for &ti in members {
         let tt = &toks[ti];
         let n = tt.decisions.len();
@@ -680,7 +702,31 @@ fn build_batch(
             let target = &tt.decisions[j].2[mode_slot(mode)];
             let task = Task::Reason(mode);
             let (hist, cur) = refs_at(j, task);
-            let (s, tg) = with_targets(net, assemble(j, task, &mem, &hist, cur), target);
+            let prompt = assemble(j, task, &mem, &hist, cur);
+            // Self-taught: no draw from `rng`, so the batch is the one built without it.
+            if let Some(st) = &cfg.self_taught {
+                if st.modes.contains(&mode) && taught.len() < st.per_batch {
+                    let checks = (j..n.min(j + st.horizon + 1))
+                        .map(|d| {
+                            let (history, current) = refs_at(d, Task::Act);
+                            ActionCheck {
+                                history,
+                                current,
+                                target: tt.decisions[d].1.clone(),
+                            }
+                        })
+                        .collect();
+                    taught.push(SelfTaughtExample {
+                        reason: reason.0.len(),
+                        instruction: tt.instruction.clone(),
+                        mode,
+                        prompt: prompt.clone(),
+                        oracle: target.clone(),
+                        checks,
+                    });
+                }
+            }
+            let (s, tg) = with_targets(net, prompt, target);
             reason
                 .3
                 .push(frame_action_targets(net, &s, &trajs[ti].pose_labels));
@@ -732,6 +778,7 @@ fn build_batch(
         reason,
         reason_traj,
         own,
+        taught,
     })
 }
 
@@ -967,6 +1014,9 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
             }
         }
     }
+    if let Some(st) = &cfg.self_taught {
+        st.validate()?;
+    }
     if let Some(share) = cfg.reason_off_track_share {
         if !(share > 0.0 && share <= 1.0) {
             return Err(ModelError::Config {
@@ -1087,6 +1137,7 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
     let (mut acc_a, mut acc_r, mut acc_n, mut acc_ex) = (0f64, 0f64, 0usize, 0usize);
     let (mut acc_aux, mut acc_aux_act) = (0f64, 0f64);
     let mut acc_own = (0usize, 0usize);
+    let mut acc_taught = (0usize, 0usize, 0usize);
     let mut t_log = Instant::now();
     let mut order: Vec<usize> = Vec::new();
     let mut order_epoch: Option<usize> = None;
@@ -1133,6 +1184,26 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
         let ft = net.vla.vision().tokens(&fmap)?;
         let (generated, differ) = own_memory_pass(&net, &mut batch, &ft, &toks, &trajs)?;
         acc_own = (acc_own.0 + generated, acc_own.1 + differ);
+        if let Some(st) = &cfg.self_taught {
+            // Its own generator, so the batch's draws stay those of a run without it.
+            let mut st_rng = ChaCha8Rng::seed_from_u64(adanav_sim::hash::mix64(
+                cfg.seed ^ SELF_TAUGHT_STREAM.wrapping_mul(b as u64 + 1),
+            ));
+            let outcomes = self_taught_pass(&net, st, &batch.taught, &ft, &mut st_rng)?;
+            for (ex, o) in batch.taught.iter().zip(outcomes) {
+                acc_taught.0 += 1;
+                let Some(text) = o.kept else { continue };
+                acc_taught.1 += 1;
+                if text != ex.oracle {
+                    acc_taught.2 += 1;
+                }
+                let ti = batch.reason_traj[ex.reason];
+                let (s, tg) = with_targets(&net, ex.prompt.clone(), &text);
+                batch.reason.3[ex.reason] = frame_action_targets(&net, &s, &trajs[ti].pose_labels);
+                batch.reason.0[ex.reason] = s;
+                batch.reason.1[ex.reason] = tg;
+            }
+        }
         let aux_loss = if cfg.aux_vision_weight > 0.0 {
             Some(net.vla.vision().aux_loss(&fmap, &batch.aux)?)
         } else {
@@ -1243,10 +1314,14 @@ pub fn pretrain(cfg: &PretrainConfig, opts: &PretrainOptions<'_>) -> Result<Pret
                 wall_s: state.wall_s,
                 own_texts: acc_own.0,
                 own_texts_differ: acc_own.1,
+                self_taught: acc_taught.0,
+                self_taught_kept: acc_taught.1,
+                self_taught_differ: acc_taught.2,
             };
             append_log(&out.join(LOG_FILE), &line)?;
             (acc_a, acc_r, acc_n, acc_ex) = (0.0, 0.0, 0, 0);
             acc_own = (0, 0);
+            acc_taught = (0, 0, 0);
             (acc_aux, acc_aux_act) = (0.0, 0.0);
             t_log = Instant::now();
         }
