@@ -138,7 +138,7 @@ fn evaluate_embedded(
         policy,
         model_id: model.identity().map_err(err)?,
     };
-    let progress = |line: &str| eprintln!("{line}");
+    let progress = |p: &adanav_model::eval_run::EvalProgress| eprintln!("{p}");
     let summary = match text {
         ReasoningText::Model => py.allow_threads(|| run_eval(&mut model, &opts, progress)),
         ReasoningText::Oracle { corrupt } => {

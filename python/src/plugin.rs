@@ -756,7 +756,7 @@ fn evaluate_plugin(
         // The oracle's runs are marked, so their records never pass for the model's.
         model_id: text.mark_model_id(model_id),
     };
-    let progress = |line: &str| eprintln!("{line}");
+    let progress = |p: &adanav_model::eval_run::EvalProgress| eprintln!("{p}");
     if let ReasoningText::Oracle { corrupt } = text {
         let mut oracle = PyOracleModel {
             inner: model,

@@ -122,12 +122,15 @@ fn bad_episode_files_are_named_errors() {
     std::fs::write(&p, nan).unwrap();
     let e = failing_eval(&repo_checkpoint(), &p, &out.path().join("a"));
     assert!(e.contains("nan.json"), "{e}");
+    // Resuming cannot mend a bad input: the error does not suggest it.
+    assert!(!e.contains("--resume"), "{e}");
     let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
     v["episodes"][0].as_object_mut().unwrap().remove("goals");
     let p = dir.path().join("missing.json");
     std::fs::write(&p, v.to_string()).unwrap();
     let e = failing_eval(&repo_checkpoint(), &p, &out.path().join("b"));
     assert!(e.contains("missing.json") && e.contains("goals"), "{e}");
+    assert!(!e.contains("--resume"), "{e}");
 }
 
 #[test]

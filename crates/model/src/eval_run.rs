@@ -183,12 +183,34 @@ impl EvalOptions {
 /// File in the output directory naming what produced its records.
 pub const RUN_FILE: &str = "run.json";
 
+/// Version of the run identity written to [`RUN_FILE`]. Version 1 (no `version` key) held
+/// the simulator settings as one debug string, so any new field broke every resume; version
+/// 2 holds them field by field, and a field missing from an older file counts as its
+/// default, so a setting added with a default keeps old runs resumable.
+pub const RUN_IDENTITY_VERSION: u64 = 2;
+
 /// What produced a run's records: the model, the trigger (with the UAR block's weights
 /// digest), the modes, seed, fallback, simulator settings and episodes file. Written to
 /// [`RUN_FILE`] when a run starts and compared on `--resume`, so records of one model or
 /// trigger are never continued, or scored, with another's. `limit` and `batch` are not
 /// part of it: a run may be extended or continued with another batch size.
 pub fn run_identity(opts: &EvalOptions) -> Result<serde_json::Value, EvalRunError> {
+    let mut v = identity_common(opts)?;
+    v["version"] = serde_json::json!(RUN_IDENTITY_VERSION);
+    v["sim"] = serde_json::to_value(opts.sim).map_err(|e| file_err(&opts.out, e))?;
+    Ok(v)
+}
+
+/// The identity as version 1 wrote it (the simulator settings as a debug string): runs
+/// started before version 2 are checked against it on resume.
+fn run_identity_v1(opts: &EvalOptions) -> Result<serde_json::Value, EvalRunError> {
+    let mut v = identity_common(opts)?;
+    v["sim"] = serde_json::json!(format!("{:?}", opts.sim));
+    Ok(v)
+}
+
+/// The fields every version shares.
+fn identity_common(opts: &EvalOptions) -> Result<serde_json::Value, EvalRunError> {
     let policy = match &opts.policy {
         None => serde_json::Value::Null,
         Some(p) => {
@@ -230,31 +252,69 @@ pub fn run_identity(opts: &EvalOptions) -> Result<serde_json::Value, EvalRunErro
         "modes": format!("{:?}", opts.modes),
         "seed": opts.seed,
         "parse_fallback": format!("{:?}", opts.parse_fallback),
-        "sim": format!("{:?}", opts.sim),
         "policy": policy,
     }))
 }
 
-/// Checks `dir`'s [`RUN_FILE`] against `identity` before records are added, or writes it
-/// when the run is new. Errors name the fields that differ.
+/// An older file's simulator settings with every field it lacks at its default (a setting
+/// added since it was written).
+fn with_sim_defaults(old: &mut serde_json::Value) {
+    fn fill(old: &mut serde_json::Value, default: &serde_json::Value) {
+        if let (Some(o), Some(d)) = (old.as_object_mut(), default.as_object()) {
+            for (k, dv) in d {
+                match o.get_mut(k) {
+                    Some(ov) => fill(ov, dv),
+                    None => {
+                        o.insert(k.clone(), dv.clone());
+                    }
+                }
+            }
+        }
+    }
+    if let (Some(sim), Ok(default)) = (
+        old.get_mut("sim"),
+        serde_json::to_value(SimEnvConfig::default()),
+    ) {
+        fill(sim, &default);
+    }
+}
+
+/// Checks `dir`'s [`RUN_FILE`] against the run's identity before records are added, or
+/// writes it when the run is new. Errors name the fields that differ.
 fn check_run_identity(
     dir: &Path,
-    identity: &serde_json::Value,
+    opts: &EvalOptions,
     have_records: bool,
-    mut progress: impl FnMut(&str),
+    mut progress: impl FnMut(&EvalProgress),
 ) -> Result<(), EvalRunError> {
     let path = dir.join(RUN_FILE);
+    let identity = run_identity(opts)?;
     if have_records {
         match std::fs::read_to_string(&path) {
             Ok(text) => {
-                let old: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
+                let mut old: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
                     file_err(
                         &path,
                         format!("unreadable ({e}): delete it to resume anyway"),
                     )
                 })?;
-                if &old != identity {
-                    let keys: Vec<String> = match (old.as_object(), identity.as_object()) {
+                let want = match old.get("version").and_then(|v| v.as_u64()) {
+                    None => run_identity_v1(opts)?,
+                    Some(RUN_IDENTITY_VERSION) => {
+                        with_sim_defaults(&mut old);
+                        identity
+                    }
+                    Some(v) => {
+                        return Err(file_err(
+                            &path,
+                            format!(
+                                "run identity version {v}, written by a newer adanav (this one writes {RUN_IDENTITY_VERSION}): resume with that version"
+                            ),
+                        ))
+                    }
+                };
+                if old != want {
+                    let keys: Vec<String> = match (old.as_object(), want.as_object()) {
                         (Some(a), Some(b)) => b
                             .iter()
                             .filter(|(k, v)| a.get(*k) != Some(*v))
@@ -266,26 +326,65 @@ fn check_run_identity(
                     return Err(file_err(
                         &path,
                         format!(
-                            "the records here were produced by another run ({} differ{}):                              choose another --out, or delete the directory to start over",
+                            "the records here were produced by another run ({} differ{}): \
+                             choose another --out, or delete the directory to start over",
                             keys.join(", "),
                             if keys.len() == 1 { "s" } else { "" }
                         ),
                     ));
                 }
+                // An older file stays as written: the records are still that run's.
                 return Ok(());
             }
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
                 // Records from before run identities were written: resume unchecked.
-                progress(&format!(
+                progress(&EvalProgress::Note(format!(
                     "{} is missing (records from an older version): resuming unchecked",
                     path.display()
-                ));
+                )));
             }
             Err(e) => return Err(file_err(&path, e)),
         }
     }
-    let json = serde_json::to_string_pretty(identity).map_err(|e| file_err(&path, e))?;
+    let json = serde_json::to_string_pretty(&identity).map_err(|e| file_err(&path, e))?;
     adanav_sim::write_atomic(&path, json.as_bytes()).map_err(|e| file_err(&path, e))
+}
+
+/// What an evaluation run reports while it goes (its `Display` is the line the CLI prints).
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub enum EvalProgress {
+    /// Episodes finished: `done` of `total` in the selection, `skipped` of them already in
+    /// the records when the run started, after `wall_s` seconds of this call.
+    Episodes {
+        /// Finished episodes (including the skipped ones).
+        done: usize,
+        /// Episodes selected.
+        total: usize,
+        /// Episodes already in the records.
+        skipped: usize,
+        /// Seconds since this call started its episodes.
+        wall_s: f64,
+    },
+    /// Something the user should know that is not an error.
+    Note(String),
+}
+
+impl std::fmt::Display for EvalProgress {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            EvalProgress::Episodes {
+                done,
+                total,
+                skipped,
+                wall_s,
+            } => write!(
+                f,
+                "{done}/{total} episodes ({skipped} skipped), {wall_s:.1} s"
+            ),
+            EvalProgress::Note(s) => f.write_str(s),
+        }
+    }
 }
 
 /// Errors of an evaluation run.
@@ -306,6 +405,41 @@ pub enum EvalRunError {
         /// What went wrong and what to do.
         problem: String,
     },
+    /// Appending a finished episode's record failed mid-run (a full disk, a quota): the
+    /// records before it are intact and nothing of this one was kept.
+    #[error("{path}: writing a record failed: {source} (the records before it are kept)")]
+    Write {
+        /// The records file.
+        path: PathBuf,
+        /// The failed write.
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+impl EvalRunError {
+    /// Whether rerunning with `--resume` can continue where this failure stopped: a failed
+    /// model call, env or record write mid-run, not a refused input or a refused resume.
+    pub fn resumable(&self) -> bool {
+        use adanav::CoreError;
+        match self {
+            EvalRunError::Write { .. } => true,
+            EvalRunError::Core(e) => matches!(
+                e,
+                CoreError::Model { .. } | CoreError::Env { .. } | CoreError::Candle(_)
+            ),
+            _ => false,
+        }
+    }
+
+    /// The hint a front end appends to this failure: how to continue, where resuming helps.
+    pub fn resume_hint(&self) -> &'static str {
+        if self.resumable() {
+            " (rerun with --resume to continue)"
+        } else {
+            ""
+        }
+    }
 }
 
 fn file_err(path: &Path, problem: impl std::fmt::Display) -> EvalRunError {
@@ -535,15 +669,25 @@ pub fn read_records(path: &Path) -> Result<Vec<EpisodeRecord>, EvalRunError> {
 fn append_record(path: &Path, r: &EpisodeRecord) -> Result<(), EvalRunError> {
     let mut line = serde_json::to_string(r).map_err(|e| file_err(path, e))?;
     line.push('\n');
+    let write_err = |source| EvalRunError::Write {
+        path: path.to_path_buf(),
+        source,
+    };
     let mut f = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
         .open(path)
-        .map_err(|e| file_err(path, e))?;
+        .map_err(write_err)?;
+    let before = f.metadata().map_err(write_err)?.len();
     // One write per record, then sync: a finished episode survives a crash.
-    f.write_all(line.as_bytes())
-        .map_err(|e| file_err(path, e))?;
-    f.sync_data().map_err(|e| file_err(path, e))
+    let written = f.write_all(line.as_bytes()).and_then(|()| f.sync_data());
+    if let Err(e) = written {
+        // A partial line (the disk filled mid-write) would be a corrupt last record: cut it
+        // off, so a resume once space is freed continues from whole records.
+        let _ = f.set_len(before);
+        return Err(write_err(e));
+    }
+    Ok(())
 }
 
 /// The trajectories of episode records (entry 0 the start, then one per env step), as the
@@ -707,11 +851,11 @@ impl AgentParts {
 }
 
 /// Runs the evaluation with `model` on the simulator ([`SimEnvSource`]); `progress` gets
-/// a line every `batch` finished episodes.
+/// an [`EvalProgress::Episodes`] every `batch` finished episodes.
 pub fn run_eval<M: NavModel<Obs = RgbFrame>>(
     model: &mut M,
     opts: &EvalOptions,
-    progress: impl FnMut(&str),
+    progress: impl FnMut(&EvalProgress),
 ) -> Result<EvalSummary, EvalRunError> {
     run_eval_in(model, opts, progress, SimEnvSource::new)
 }
@@ -722,7 +866,7 @@ pub fn run_eval<M: NavModel<Obs = RgbFrame>>(
 pub fn run_eval_in<M, S>(
     model: &mut M,
     opts: &EvalOptions,
-    mut progress: impl FnMut(&str),
+    mut progress: impl FnMut(&EvalProgress),
     make_source: impl FnOnce(Vec<adanav_sim::Episode>, SimEnvConfig) -> adanav::Result<S>,
 ) -> Result<EvalSummary, EvalRunError>
 where
@@ -748,12 +892,7 @@ where
             format!("already holds {} records; pass --resume to continue that run, or choose another --out", existing.len()),
         ));
     }
-    check_run_identity(
-        &opts.out,
-        &run_identity(opts)?,
-        !existing.is_empty(),
-        &mut progress,
-    )?;
+    check_run_identity(&opts.out, opts, !existing.is_empty(), &mut progress)?;
     let done: HashSet<String> = existing.iter().map(|r| r.episode_id.clone()).collect();
     let todo: Vec<_> = selected
         .iter()
@@ -775,17 +914,20 @@ where
         append_record(&records_path, &r.record).map_err(|e| {
             let msg = e.to_string();
             write_err = Some(e);
-            adanav::CoreError::config("records.jsonl", msg)
+            // Stops the loop; the caller gets `write_err` itself.
+            adanav::CoreError::Env {
+                episode_id: r.record.episode_id.clone(),
+                problem: msg,
+            }
         })?;
         ran += 1;
         if ran % opts.batch == 0 || ran == source.len() {
-            progress(&format!(
-                "{}/{} episodes ({} skipped), {:.1} s",
-                ran + skipped,
-                selected.len(),
+            progress(&EvalProgress::Episodes {
+                done: ran + skipped,
+                total: selected.len(),
                 skipped,
-                t0.elapsed().as_secs_f64()
-            ));
+                wall_s: t0.elapsed().as_secs_f64(),
+            });
         }
         Ok(())
     });
@@ -825,10 +967,10 @@ where
     } else if opts.gt.is_some() {
         return Err(file_err(&gt_path, "gt file not found"));
     } else {
-        progress(&format!(
+        progress(&EvalProgress::Note(format!(
             "no gt file at {} (pass --gt): records written, not scored",
             gt_path.display()
-        ));
+        )));
         None
     };
     Ok(EvalSummary {

@@ -58,8 +58,9 @@ impl RgbFrame {
     }
 }
 
-/// Settings of the simulator envs.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+/// Settings of the simulator envs (serialised field by field into a run's identity).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct SimEnvConfig {
     /// Agent (step, turn angle, radius, max steps; default: VLN-CE R2R).
     pub agent: AgentConfig,

@@ -15,7 +15,8 @@ use adanav_model::budget::{calibrate_threshold, BudgetPoint};
 use adanav_model::embedded::GenerationConfig;
 use adanav_model::eval_run::StepThroughput;
 use adanav_model::eval_run::{
-    run_eval, run_eval_in, write_throughput, EvalOptions, LearnedPolicy, Reasoning, Throughput,
+    run_eval, run_eval_in, write_throughput, EvalOptions, EvalRunError, LearnedPolicy, Reasoning,
+    Throughput,
 };
 use adanav_model::oracle_reasoning::{OracleEnvSource, OracleReasoner, ReasoningText};
 use adanav_model::SimEnvSource;
@@ -314,17 +315,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         opts.parse_fallback = ParserConfig::default().fallback.action();
         opts.model_id = model.identity().context("digesting the model's weights")?;
         args.trigger.check_calibration(&opts.model_id)?;
-        let eval_context = || {
-            format!(
-                "evaluating {} (rerun with --resume to continue)",
-                episodes.display()
-            )
-        };
+        let eval_context = || eval_failed(format!("evaluating {}", episodes.display()));
         let summary = match args.reasoning_text {
             ReasoningText::Model => {
                 apply_budget(&mut model, &mut opts, &args, SimEnvSource::new)?;
-                run_eval(&mut model, &opts, |line| eprintln!("{line}"))
-                    .with_context(eval_context)?
+                run_eval(&mut model, &opts, |p| eprintln!("{p}")).map_err(eval_context())?
             }
             ReasoningText::Oracle { corrupt } => {
                 eprintln!(
@@ -342,10 +337,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 run_eval_in(
                     &mut oracle,
                     &opts,
-                    |line| eprintln!("{line}"),
+                    |p| eprintln!("{p}"),
                     OracleEnvSource::new,
                 )
-                .with_context(eval_context)?
+                .map_err(eval_context())?
             }
         };
         if let Some(r) = &summary.report {
@@ -379,12 +374,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     opts.model_id = cfg.identity();
     args.trigger.check_calibration(&opts.model_id)?;
     let mut model = OpenAiModel::new(cfg).context("setting up the OpenAI-compatible backend")?;
-    let summary = run_eval(&mut model, &opts, |line| eprintln!("{line}")).with_context(|| {
-        format!(
-            "evaluating {} (rerun with --resume to continue)",
-            episodes.display()
-        )
-    })?;
+    let summary = run_eval(&mut model, &opts, |p| eprintln!("{p}"))
+        .map_err(eval_failed(format!("evaluating {}", episodes.display())))?;
     let t = Throughput::new(summary.ran, summary.wall_s, model.stats());
     write_throughput(&args.out, &t)?;
     if let Some(r) = &summary.report {
@@ -509,5 +500,14 @@ fn learned_policy(
                 ""
             }
         ),
+    }
+}
+
+/// The error of a failed evaluation in `what`, with the resume hint only where resuming can
+/// continue it (not after a refused input or a refused resume).
+pub(crate) fn eval_failed(what: String) -> impl FnOnce(EvalRunError) -> anyhow::Error {
+    move |e| {
+        let hint = e.resume_hint();
+        anyhow::Error::new(e).context(format!("{what}{hint}"))
     }
 }

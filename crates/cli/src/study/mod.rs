@@ -35,7 +35,7 @@ use adanav_eval::EpisodeRecord;
 use adanav_model::budget::{calibrate_threshold, BudgetPoint};
 use adanav_model::embedded::{EmbeddedModel, GenerationConfig};
 use adanav_model::eval_run::{
-    read_records, run_eval_in, AgentSpec, EvalOptions, LearnedPolicy, Reasoning,
+    read_records, run_eval_in, AgentSpec, EvalOptions, EvalProgress, LearnedPolicy, Reasoning,
 };
 use adanav_model::oracle_reasoning::{
     OracleEnvSource, OracleReasoner, ReasoningText, REASONING_TEXT_FILE,
@@ -653,15 +653,17 @@ impl Study {
             policy,
             model_id: self.model_id()?,
         };
-        let progress = |line: &str| {
-            if let Some(done) = line.split('/').next().and_then(|n| n.parse::<u64>().ok()) {
-                b.set_position(done);
+        let progress = |p: &EvalProgress| {
+            if let EvalProgress::Episodes { done, .. } = p {
+                b.set_position(*done as u64);
             }
         };
         let summary = with_reasoner!(self, |model, source| run_eval_in(
             model, &opts, progress, source
         ))
-        .with_context(|| format!("evaluating `{name}` (rerun with --resume to continue)"))?;
+        .map_err(crate::cmd::eval::eval_failed(format!(
+            "evaluating `{name}`"
+        )))?;
         b.finish_and_clear();
         if summary.ran > 0 {
             self.timings
