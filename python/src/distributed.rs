@@ -84,6 +84,7 @@ fn train_distributed(
     let outcome = adanav::train_with(dims, num_episodes, &cfg, opts, |agent, jobs| {
         let uar = agent
             .uar
+            .as_ref()
             .ok_or_else(|| adanav::CoreError::config("train", "no UAR block"))?;
         let bytes = uar_bytes(uar)?;
         let texts: Vec<String> = rollout_fn

@@ -6,7 +6,7 @@ use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
 use adanav_model::embedded::EmbeddedModel;
-use adanav_model::eval_run::{run_eval, run_eval_in, EvalOptions, StepThroughput};
+use adanav_model::eval_run::{run_eval, run_eval_in, AgentSpec, EvalOptions, StepThroughput};
 use adanav_model::oracle_reasoning::{OracleEnvSource, OracleReasoner, ReasoningText};
 use adanav_model::parse::ParserConfig;
 use pyo3::exceptions::PyValueError;
@@ -127,15 +127,17 @@ fn evaluate_embedded(
         episodes,
         gt,
         out: out.clone(),
-        reasoning,
-        modes,
+        agent: AgentSpec {
+            reasoning,
+            modes,
+            seed,
+            parse_fallback: ParserConfig::default().fallback.action(),
+            sim: model.sim_config(),
+            policy,
+        },
         limit,
         batch,
         resume,
-        seed,
-        parse_fallback: ParserConfig::default().fallback.action(),
-        sim: model.sim_config(),
-        policy,
         model_id: model.identity().map_err(err)?,
     };
     let progress = |p: &adanav_model::eval_run::EvalProgress| eprintln!("{p}");

@@ -15,9 +15,9 @@ use std::time::Instant;
 use adanav::{
     action_entropy, ActOutput, ActRequest, CoreError, EntropyBound, EntropyHistory, EnvSource,
     EpisodeStart, FeatureDims, HistoryConfig, ModeSet, NavEnv, NavModel, PriorConfig, ReasonOutput,
-    ReasonRequest, TokenDistributions, TrainConfig, TrainOptions, UarBlock, UarInput,
+    ReasonRequest, TokenDistributions, TrainConfig, TrainOptions, TriggerState, UarBlock, UarInput,
 };
-use adanav_model::eval_run::{run_eval_in, EvalOptions, EvalSummary};
+use adanav_model::eval_run::{run_eval_in, AgentSpec, EvalOptions, EvalSummary};
 use adanav_model::features::{instr_features, obs_features};
 use adanav_model::oracle_reasoning::{
     OracleAt, OracleEnv, OracleEnvSource, OracleObs, OracleSlots, ReasoningText,
@@ -30,7 +30,6 @@ use numpy::{PyReadonlyArray3, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use rand_chacha::ChaCha8Rng;
 
 use crate::err;
 use crate::sim::{frame_array, sim_config};
@@ -744,16 +743,18 @@ fn evaluate_plugin(
         episodes,
         gt,
         out,
-        reasoning,
-        modes,
+        agent: AgentSpec {
+            reasoning,
+            modes,
+            seed,
+            parse_fallback: ParserConfig::default().fallback.action(),
+            sim,
+            policy,
+            // The oracle's runs are marked, so their records never pass for the model's.
+        },
         limit,
         batch,
         resume,
-        seed,
-        parse_fallback: ParserConfig::default().fallback.action(),
-        sim,
-        policy,
-        // The oracle's runs are marked, so their records never pass for the model's.
         model_id: text.mark_model_id(model_id),
     };
     let progress = |p: &adanav_model::eval_run::EvalProgress| eprintln!("{p}");
@@ -902,9 +903,8 @@ pub struct Trigger {
     prior: PriorConfig,
     history_cfg: HistoryConfig,
     seed: u64,
-    hist: EntropyHistory,
-    rng: ChaCha8Rng,
-    decision_step: u32,
+    /// The agent loop's own per-episode trigger state and decision step.
+    state: TriggerState,
 }
 
 #[pymethods]
@@ -936,14 +936,12 @@ impl Trigger {
             .map_or_else(HistoryConfig::default, |p| p.history);
         Ok(Trigger {
             trigger,
-            hist: EntropyHistory::new(history_cfg, modes.num_outputs()),
+            state: TriggerState::new(EntropyHistory::new(history_cfg, modes.num_outputs()), 0),
             modes,
             uar,
             prior,
             history_cfg,
             seed,
-            rng: adanav::decision_rng(0),
-            decision_step: 0,
         })
     }
 
@@ -952,13 +950,13 @@ impl Trigger {
     /// trained with progress features (its length in words is one).
     #[pyo3(signature = (episode_id, rollout_index=0, instruction=""))]
     fn begin(&mut self, episode_id: &str, rollout_index: u64, instruction: &str) {
-        self.hist = EntropyHistory::for_instruction(
+        let hist = EntropyHistory::for_instruction(
             self.history_cfg,
             self.modes.num_outputs(),
             instruction,
         );
-        self.rng = adanav::decision_rng(adanav::rollout_seed(self.seed, episode_id, rollout_index));
-        self.decision_step = 0;
+        let seed = adanav::rollout_seed(self.seed, episode_id, rollout_index);
+        self.state = TriggerState::new(hist, seed);
     }
 
     /// Sizes of the UAR block's obs and instruction features (`None` without a block).
@@ -980,17 +978,13 @@ impl Trigger {
         draft_stop: bool,
         forward_steps: u32,
     ) -> PyResult<(Option<String>, Option<Vec<f64>>)> {
-        for _ in 0..forward_steps {
-            self.hist.note_primitive(true);
-        }
         if !entropy.is_finite() || entropy < 0.0 {
             return Err(err(format!(
                 "entropy {entropy}: must be a finite value >= 0 (nats)"
             )));
         }
-        self.hist.push(entropy);
-        self.hist.set_draft_stop(draft_stop);
-        let pi_sel = match (&self.uar, self.trigger.needs_uar()) {
+        // Inputs are checked before the state moves, so a refused call changes nothing.
+        let block = match (&self.uar, self.trigger.needs_uar()) {
             (Some(u), true) => {
                 let (Some(o), Some(i)) = (&obs_feature, &instruction_feature) else {
                     return Err(err(
@@ -1007,31 +1001,37 @@ impl Trigger {
                         d.instr
                     )));
                 }
-                let f = self.hist.features();
-                let p = u
-                    .probs(&[UarInput {
-                        history: &f,
-                        obs: o,
-                        instr: i,
-                    }])
-                    .map_err(err)?;
-                p.into_iter().next()
+                Some((u, o, i))
             }
             _ => None,
         };
+        // The agent loop's decision step (adanav::TriggerState), one episode at a time.
+        for _ in 0..forward_steps {
+            self.state.note_primitive(true);
+        }
+        let history = self.state.observe_draft(entropy, draft_stop);
+        let pi_sel = match block {
+            Some((u, obs, instr)) => u
+                .probs(&[UarInput {
+                    history: &history,
+                    obs,
+                    instr,
+                }])
+                .map_err(err)?
+                .into_iter()
+                .next(),
+            None => None,
+        };
         let dec = self
-            .trigger
+            .state
             .decide(
-                self.decision_step,
-                &self.hist,
+                &self.trigger,
                 pi_sel.as_deref(),
                 &self.prior,
                 self.modes.num_outputs(),
-                &mut self.rng,
+                None,
             )
             .map_err(err)?;
-        self.hist.record_decision(dec.index);
-        self.decision_step += 1;
         let mode = self.modes.mode_at(dec.index).map(|m| m.name().to_string());
         Ok((if dec.index == 0 { None } else { mode }, dec.p_final))
     }

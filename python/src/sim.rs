@@ -266,7 +266,7 @@ fn generate_dataset(
     let summary = py
         .allow_threads(|| adanav_sim::dataset::generate_dataset(&cfg, &out, &|_| {}))
         .map_err(|e| err(format!("{}: {e}", out.display())))?;
-    Ok(format!("{summary:?}"))
+    serde_json::to_string(&summary).map_err(err)
 }
 
 /// N simulator episodes stepped together (the native vector env): one call steps every

@@ -25,8 +25,6 @@ use std::time::Instant;
 
 use adanav_eval::{EpisodeRecord, ReasoningMode, StepRecord};
 use adanav_sim::{Action, Pose};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{AgentConfig, PriorConfig};
@@ -39,7 +37,7 @@ use crate::model::{ActOutput, ActRequest, EpisodeStart, NavModel, ReasonRequest}
 use crate::reward::{RewardStep, RolloutOutcome};
 use adanav_sim::hash::{fnv1a64, splitmix64, GOLDEN};
 
-use crate::trigger::Trigger;
+use crate::trigger::{Trigger, TriggerState};
 use crate::uar::{UarBlock, UarInput};
 
 /// The seed of one rollout: a hash of (root seed, episode id, rollout index).
@@ -47,13 +45,6 @@ pub fn rollout_seed(root: u64, episode_id: &str, rollout_index: u64) -> u64 {
     // FNV-1a of the id, then splitmix64 mixing with the other two parts.
     let h = fnv1a64(episode_id.as_bytes());
     splitmix64(splitmix64(root ^ splitmix64(h)) ^ rollout_index.wrapping_mul(GOLDEN))
-}
-
-/// The trigger's random stream of the rollout with seed `rollout_seed` (heuristic mode
-/// picks, random triggers, sampled selection): public so that a step-by-step trigger outside
-/// the loop draws the same decisions.
-pub fn decision_rng(rollout_seed: u64) -> ChaCha8Rng {
-    ChaCha8Rng::seed_from_u64(splitmix64(rollout_seed ^ 0xa6e7_0000_0000_0001))
 }
 
 /// One lambda-based decision as training needs it (inputs, prior, lambda, chosen index).
@@ -105,13 +96,15 @@ pub struct Rollout {
     pub seed: u64,
 }
 
-/// What the agent loop needs besides the model and the envs.
-#[derive(Debug, Clone, Copy)]
-pub struct Agent<'a> {
+/// What the agent loop needs besides the model and the envs, owned: evaluation, serving and
+/// training build this one type (a UAR block's clone shares its weights' storage, so the
+/// agent of a training iteration sees the block being trained).
+#[derive(Debug, Clone)]
+pub struct Agent {
     /// Enabled modes.
-    pub modes: &'a ModeSet,
+    pub modes: ModeSet,
     /// The UAR block (needed when the trigger uses pi_sel).
-    pub uar: Option<&'a UarBlock>,
+    pub uar: Option<UarBlock>,
     /// The trigger policy.
     pub trigger: Trigger,
     /// The prior.
@@ -124,7 +117,7 @@ pub struct Agent<'a> {
     pub seed: u64,
     /// Replays: rollouts whose first decisions are forced ([`Script`], by rollout index);
     /// `None` for ordinary rollouts.
-    pub scripts: Option<&'a Scripts>,
+    pub scripts: Option<Scripts>,
 }
 
 /// A replayed rollout (Heuristic-to-RL's branch credit, [`crate::train`]): it takes the
@@ -260,13 +253,13 @@ impl StreamStats {
 pub struct AgentEpisode {
     rollout: Rollout,
     /// The agent's own random stream, distinct from the seed the model samples with.
-    rng: ChaCha8Rng,
-    hist: EntropyHistory,
+    /// The trigger's history, random stream (distinct from the seed the model samples
+    /// with) and decision count.
+    trigger: TriggerState,
     /// Primitives of the last action text still to execute.
     queue: VecDeque<Action>,
     /// The model call to write into the next env step's record.
     pending: Option<ModelCall>,
-    decision_steps: u32,
     /// A replay's script (forced outputs), `None` for an ordinary rollout.
     script: Option<Script>,
     clock: Instant,
@@ -287,7 +280,7 @@ impl AgentEpisode {
 
     /// Decision steps taken.
     pub fn decision_steps(&self) -> u32 {
-        self.decision_steps
+        self.trigger.steps()
     }
 
     /// The rollout so far.
@@ -317,7 +310,7 @@ impl AgentEpisode {
         distance: f64,
     ) {
         push_step(&mut self.rollout.record, action, call, pose, distance);
-        self.hist.note_primitive(action == Action::MoveForward);
+        self.trigger.note_primitive(action == Action::MoveForward);
         self.rollout.outcome.steps.push(RewardStep {
             distance_after: distance,
             reasoning_tokens: call.map_or(0, |c| c.reasoning_tokens),
@@ -329,9 +322,7 @@ impl AgentEpisode {
     /// about; the model's own slot context is the model's business).
     pub fn mark(&self) -> DecisionMark {
         DecisionMark {
-            hist: self.hist.clone(),
-            rng: self.rng.clone(),
-            decision_steps: self.decision_steps,
+            trigger: self.trigger.clone(),
             samples: self.rollout.samples.len(),
             decisions: self.rollout.decisions.len(),
         }
@@ -339,9 +330,7 @@ impl AgentEpisode {
 
     /// Undoes what happened since `mark` (a failed [`Agent::decide`] leaves the queue alone).
     pub fn rewind(&mut self, mark: DecisionMark) {
-        self.hist = mark.hist;
-        self.rng = mark.rng;
-        self.decision_steps = mark.decision_steps;
+        self.trigger = mark.trigger;
         self.rollout.samples.truncate(mark.samples);
         self.rollout.decisions.truncate(mark.decisions);
     }
@@ -359,9 +348,7 @@ impl AgentEpisode {
 /// See [`AgentEpisode::mark`].
 #[derive(Debug, Clone)]
 pub struct DecisionMark {
-    hist: EntropyHistory,
-    rng: ChaCha8Rng,
-    decision_steps: u32,
+    trigger: TriggerState,
     samples: usize,
     decisions: usize,
 }
@@ -397,7 +384,7 @@ fn act_requests<'a, O>(items: &'a [Deciding<'_, O>], which: &[usize]) -> Vec<Act
         .collect()
 }
 
-impl Agent<'_> {
+impl Agent {
     /// Checks that the trigger has what it needs (a UAR block for the lambda-based ones).
     pub fn check(&self) -> Result<()> {
         if self.trigger.needs_uar() && self.uar.is_none() {
@@ -528,7 +515,7 @@ impl Agent<'_> {
         scene_id: &str,
         rollout_index: u64,
     ) -> Result<AgentEpisode> {
-        let script = self.scripts.and_then(|s| s.get(&rollout_index));
+        let script = self.scripts.as_ref().and_then(|s| s.get(&rollout_index));
         let seed_index = script.map_or(rollout_index, |s| s.seed_of);
         let seed = rollout_seed(self.seed, &start.episode_id, seed_index);
         let hist = EntropyHistory::for_instruction(
@@ -554,11 +541,9 @@ impl Agent<'_> {
                 samples: Vec::new(),
                 seed,
             },
-            rng: decision_rng(seed),
-            hist,
+            trigger: TriggerState::new(hist, seed),
             queue: VecDeque::new(),
             pending: None,
-            decision_steps: 0,
             script: script.cloned(),
             clock: Instant::now(),
         })
@@ -618,13 +603,13 @@ impl Agent<'_> {
         for (item, d) in due.iter_mut().zip(&drafts) {
             let h = action_entropy(&d.distributions, self.cfg.entropy_bound);
             let r = &mut *item.episode;
-            r.hist.push(h.value);
-            r.hist
-                .set_draft_stop(d.actions.first() == Some(&Action::Stop));
+            feats.push(
+                r.trigger
+                    .observe_draft(h.value, d.actions.first() == Some(&Action::Stop)),
+            );
             entropies.push(h);
-            feats.push(r.hist.features());
         }
-        let pi_sel = match (self.trigger.needs_uar(), self.uar) {
+        let pi_sel = match (self.trigger.needs_uar(), &self.uar) {
             (true, Some(uar)) => {
                 let inputs: Vec<UarInput<'_>> = drafts
                     .iter()
@@ -644,31 +629,16 @@ impl Agent<'_> {
         for (k, item) in due.iter_mut().enumerate() {
             let pi = pi_sel.as_ref().map(|p| p[k].as_slice());
             let r = &mut *item.episode;
-            let mut dec = self.trigger.decide(
-                r.decision_steps,
-                &r.hist,
-                pi,
-                &self.prior,
-                n_out,
-                &mut r.rng,
-            )?;
-            // A replay's forced prefix: the trigger still drew (its random stream stays in
-            // step with the original rollout's); only the outcome is replaced.
-            let forced = r
-                .script
-                .as_ref()
-                .and_then(|s| s.forced.get(r.decision_steps as usize).copied().or(s.after));
-            if let Some(forced) = forced {
-                if forced >= n_out {
-                    return Err(CoreError::config(
-                        "script",
-                        format!("forced output {forced} at a block with {n_out} outputs"),
-                    ));
-                }
-                dec.index = forced;
-            }
-            r.hist.record_decision(dec.index);
-            r.decision_steps += 1;
+            // A replay's forced prefix replaces only the outcome (see TriggerState::decide).
+            let forced = r.script.as_ref().and_then(|s| {
+                s.forced
+                    .get(r.trigger.steps() as usize)
+                    .copied()
+                    .or(s.after)
+            });
+            let dec = r
+                .trigger
+                .decide(&self.trigger, pi, &self.prior, n_out, forced)?;
             if let (Some(p), Some(prior)) = (&dec.p_final, &dec.prior) {
                 r.rollout.samples.push(DecisionSample {
                     history: feats[k].clone(),

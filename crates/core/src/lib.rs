@@ -44,8 +44,8 @@ pub mod trigger;
 pub mod uar;
 
 pub use agent::{
-    decision_rng, push_step, rollout_seed, Agent, AgentEpisode, Deciding, DecisionMark,
-    DecisionSample, ModelCall, Rollout, Script, Scripts, StepDecision, StreamStats,
+    push_step, rollout_seed, Agent, AgentEpisode, Deciding, DecisionMark, DecisionSample,
+    ModelCall, Rollout, Script, Scripts, StepDecision, StreamStats,
 };
 pub use calibrate::{calibrate_tau0, Calibration};
 pub use config::{
@@ -63,5 +63,5 @@ pub use model::{
 };
 pub use reward::{RewardStep, RolloutOutcome};
 pub use train::{train, train_with, training_agent, IterationLog, TrainOptions, TrainOutcome};
-pub use trigger::{Decision, Trigger};
+pub use trigger::{decision_rng, Decision, Trigger, TriggerState};
 pub use uar::{UarBlock, UarDims, UarInput};

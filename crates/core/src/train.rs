@@ -170,15 +170,10 @@ where
 /// The agent of a training rollout at `lambda` (modes sampled from p_final), as every
 /// rollout of [`train`] uses it; public so that rollouts run elsewhere (other processes,
 /// [`train_with`]) are the same.
-pub fn training_agent<'a>(
-    cfg: &TrainConfig,
-    modes: &'a ModeSet,
-    uar: &'a UarBlock,
-    lambda: f64,
-) -> Agent<'a> {
+pub fn training_agent(cfg: &TrainConfig, modes: &ModeSet, uar: &UarBlock, lambda: f64) -> Agent {
     Agent {
-        modes,
-        uar: Some(uar),
+        modes: modes.clone(),
+        uar: Some(uar.clone()),
         trigger: Trigger::training(cfg.trigger, lambda),
         prior: cfg.prior,
         cfg: cfg.agent,
@@ -214,7 +209,7 @@ pub fn train_with(
     num_episodes: usize,
     cfg: &TrainConfig,
     opts: TrainOptions<'_>,
-    mut rollout: impl FnMut(&Agent<'_>, &[(usize, u64)]) -> Result<Vec<Rollout>>,
+    mut rollout: impl FnMut(&Agent, &[(usize, u64)]) -> Result<Vec<Rollout>>,
 ) -> Result<TrainOutcome> {
     // ==== setup: modes, UAR block, optimizer (or the checkpoint's) ====
     cfg.validate()?;
@@ -442,7 +437,7 @@ pub fn branch_rollouts(
     iteration: usize,
     jobs: &[(usize, u64)],
     rollouts: &[Rollout],
-    rollout: &mut impl FnMut(&Agent<'_>, &[(usize, u64)]) -> Result<Vec<Rollout>>,
+    rollout: &mut impl FnMut(&Agent, &[(usize, u64)]) -> Result<Vec<Rollout>>,
 ) -> Result<Branches> {
     let mut scripts = Scripts::new();
     let mut replay_jobs = Vec::new();
@@ -498,7 +493,7 @@ pub fn branch_rollouts(
     trigger.selection = Selection::Argmax;
     let agent = Agent {
         trigger,
-        scripts: Some(&scripts),
+        scripts: Some(scripts),
         ..training_agent(cfg, modes, uar, lambda)
     };
     let replays = rollout(&agent, &replay_jobs)?;

@@ -7,13 +7,102 @@
 //! modes with the episode RNG; with a single enabled mode that is the mode. The
 //! lambda-based kinds build p_final (Eq. 9) and select by argmax or sampling.
 
-use rand::Rng;
+use adanav_sim::hash::splitmix64;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 use crate::config::{PriorConfig, Selection, TriggerConfig, TriggerKind};
 use crate::error::{CoreError, Result};
 use crate::history::EntropyHistory;
 use crate::prior::prior_probs;
 use crate::schedule::{fuse, select};
+
+/// The trigger's random stream of the rollout with seed `rollout_seed` (heuristic mode
+/// picks, random triggers, sampled selection).
+pub fn decision_rng(rollout_seed: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(splitmix64(rollout_seed ^ 0xa6e7_0000_0000_0001))
+}
+
+/// What the trigger keeps of one episode: the entropy history (the UAR block's history
+/// features), its random stream and the decisions taken. One decision step is
+/// [`TriggerState::observe_draft`], the UAR block's pi_sel when the trigger needs it, then
+/// [`TriggerState::decide`]: the agent loop runs it for every episode of a batch, and a
+/// step-by-step trigger outside the loop (Python's) runs the same code, so both decide alike.
+#[derive(Debug, Clone)]
+pub struct TriggerState {
+    hist: EntropyHistory,
+    rng: ChaCha8Rng,
+    steps: u32,
+}
+
+impl TriggerState {
+    /// The state at an episode's start: `hist` fresh for its instruction, the random stream
+    /// of the rollout with seed `rollout_seed`.
+    pub fn new(hist: EntropyHistory, rollout_seed: u64) -> TriggerState {
+        TriggerState {
+            hist,
+            rng: decision_rng(rollout_seed),
+            steps: 0,
+        }
+    }
+
+    /// Decisions taken so far.
+    pub fn steps(&self) -> u32 {
+        self.steps
+    }
+
+    /// The entropy history.
+    pub fn history(&self) -> &EntropyHistory {
+        &self.hist
+    }
+
+    /// An executed primitive (progress features count the forward ones).
+    pub fn note_primitive(&mut self, forward: bool) {
+        self.hist.note_primitive(forward);
+    }
+
+    /// A decision's draft: its action entropy (nats) and whether its first primitive is
+    /// STOP. Returns the history features the UAR block reads at this decision.
+    pub fn observe_draft(&mut self, entropy: f64, draft_stop: bool) -> Vec<f32> {
+        self.hist.push(entropy);
+        self.hist.set_draft_stop(draft_stop);
+        self.hist.features()
+    }
+
+    /// The trigger's decision after [`TriggerState::observe_draft`], with the block's
+    /// pi_sel when the trigger needs one. `forced` (a replay's script) replaces the outcome
+    /// after the trigger drew, so its random stream stays in step with the original
+    /// rollout's. The decision is recorded in the history.
+    pub fn decide(
+        &mut self,
+        trigger: &Trigger,
+        pi_sel: Option<&[f64]>,
+        prior: &PriorConfig,
+        num_outputs: usize,
+        forced: Option<usize>,
+    ) -> Result<Decision> {
+        let mut dec = trigger.decide(
+            self.steps,
+            &self.hist,
+            pi_sel,
+            prior,
+            num_outputs,
+            &mut self.rng,
+        )?;
+        if let Some(forced) = forced {
+            if forced >= num_outputs {
+                return Err(CoreError::config(
+                    "script",
+                    format!("forced output {forced} at a block with {num_outputs} outputs"),
+                ));
+            }
+            dec.index = forced;
+        }
+        self.hist.record_decision(dec.index);
+        self.steps += 1;
+        Ok(dec)
+    }
+}
 
 /// A trigger decision for one step.
 #[derive(Debug, Clone, PartialEq)]

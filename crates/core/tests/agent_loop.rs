@@ -77,14 +77,14 @@ fn easy_corridor() -> CorridorSet {
     }
 }
 
-fn agent(modes: &ModeSet, kind: TriggerKind) -> Agent<'_> {
+fn agent(modes: &ModeSet, kind: TriggerKind) -> Agent {
     let cfg = TriggerConfig {
         kind,
         interval: 2,
         ..TriggerConfig::default()
     };
     Agent {
-        modes,
+        modes: modes.clone(),
         uar: None,
         trigger: Trigger::from_config(&cfg, 1.0).unwrap(),
         prior: PriorConfig::default(),

@@ -59,7 +59,7 @@ fn keyed_model() -> MockModel {
 fn run_jobs(
     model: &mut MockModel,
     episodes: &CorridorSet,
-    agent: &Agent<'_>,
+    agent: &Agent,
     jobs: &[(usize, u64)],
 ) -> Vec<Rollout> {
     let envs = jobs
@@ -89,7 +89,7 @@ fn replays_retrace_their_prefix_and_gains_are_the_difference_of_returns() {
         0,
         &jobs,
         &rollouts,
-        &mut |a: &Agent<'_>, j: &[(usize, u64)]| Ok(run_jobs(&mut model, &episodes, a, j)),
+        &mut |a: &Agent, j: &[(usize, u64)]| Ok(run_jobs(&mut model, &episodes, a, j)),
     )
     .unwrap();
     assert!(branches.gains.len() >= 12, "{branches:?}");
@@ -115,7 +115,7 @@ fn replays_retrace_their_prefix_and_gains_are_the_difference_of_returns() {
             )]);
             let a = Agent {
                 trigger,
-                scripts: Some(&scripts),
+                scripts: Some(scripts.clone()),
                 ..training_agent(&cfg, &modes, &uar, lambda)
             };
             let replay = run_jobs(&mut model, &episodes, &a, &[(jobs[pos].0, 77)]).remove(0);

@@ -62,8 +62,8 @@ fn run(
         ..TriggerConfig::default()
     };
     let agent = Agent {
-        modes: &modes,
-        uar,
+        modes: modes.clone(),
+        uar: uar.cloned(),
         trigger: Trigger::from_config(&trigger_cfg, lambda_final(&cfg.schedule)).unwrap(),
         prior: cfg.prior,
         cfg: cfg.agent,

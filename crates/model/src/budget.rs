@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use adanav::{EnvSource, NavEnv, NavModel};
 
-use crate::eval_run::{AgentParts, AgentSpec, EvalRunError};
+use crate::eval_run::{AgentSpec, EvalRunError};
 
 /// Half-width of the searched threshold logits.
 const LOGIT_RANGE: f64 = 16.0;
@@ -49,8 +49,7 @@ where
     S: EnvSource,
     S::Env: NavEnv<Obs = M::Obs>,
 {
-    let parts = AgentParts::new(spec, model.feature_dims())?;
-    let agent = parts.agent();
+    let agent = spec.build(model.feature_dims())?;
     let mut calls = 0u64;
     let envs = (0..source.len()).map(|i| source.make(i).map(|e| (e, 0u64)));
     agent.run_stream(model, envs, batch.max(1), |_, r| {

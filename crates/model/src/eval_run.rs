@@ -142,40 +142,38 @@ pub struct EvalOptions {
     pub gt: Option<PathBuf>,
     /// Output directory.
     pub out: PathBuf,
-    /// Reasoning trigger.
-    pub reasoning: Reasoning,
-    /// Enabled modes (heuristic triggers pick uniformly among them).
-    pub modes: ModeSetKind,
+    /// The agent evaluated: trigger, modes, simulator settings, parse fallback, root seed.
+    pub agent: AgentSpec,
     /// First N episodes of the file only.
     pub limit: Option<usize>,
     /// Episodes in flight at once.
     pub batch: usize,
     /// Skip episodes already in records.jsonl.
     pub resume: bool,
-    /// Root seed.
-    pub seed: u64,
-    /// Primitive taken on a parse failure.
-    pub parse_fallback: Action,
-    /// Simulator settings.
-    pub sim: SimEnvConfig,
-    /// A lambda-based trigger (prior only, learned only, AdaNav) that replaces `reasoning`
-    /// when given.
-    pub policy: Option<LearnedPolicy>,
     /// What the model is (e.g. [`crate::embedded::EmbeddedModel::identity`],
     /// [`crate::OpenAiConfig::identity`]): part of the run identity in `run.json`.
     pub model_id: serde_json::Value,
 }
 
 impl EvalOptions {
-    /// The agent these options evaluate.
-    pub fn agent_spec(&self) -> AgentSpec {
-        AgentSpec {
-            reasoning: self.reasoning,
-            modes: self.modes.clone(),
-            policy: self.policy.clone(),
-            sim: self.sim,
-            parse_fallback: self.parse_fallback,
-            seed: self.seed,
+    /// Options evaluating `agent` on every episode of `episodes` into `out`, one episode at
+    /// a time, not resuming, scored against the gt file beside the episodes when it exists;
+    /// `model_id` is the model's identity ([`run_identity`]).
+    pub fn new(
+        episodes: PathBuf,
+        out: PathBuf,
+        agent: AgentSpec,
+        model_id: serde_json::Value,
+    ) -> EvalOptions {
+        EvalOptions {
+            episodes,
+            gt: None,
+            out,
+            agent,
+            limit: None,
+            batch: 1,
+            resume: false,
+            model_id,
         }
     }
 }
@@ -197,7 +195,7 @@ pub const RUN_IDENTITY_VERSION: u64 = 2;
 pub fn run_identity(opts: &EvalOptions) -> Result<serde_json::Value, EvalRunError> {
     let mut v = identity_common(opts)?;
     v["version"] = serde_json::json!(RUN_IDENTITY_VERSION);
-    v["sim"] = serde_json::to_value(opts.sim).map_err(|e| file_err(&opts.out, e))?;
+    v["sim"] = serde_json::to_value(opts.agent.sim).map_err(|e| file_err(&opts.out, e))?;
     Ok(v)
 }
 
@@ -205,13 +203,13 @@ pub fn run_identity(opts: &EvalOptions) -> Result<serde_json::Value, EvalRunErro
 /// started before version 2 are checked against it on resume.
 fn run_identity_v1(opts: &EvalOptions) -> Result<serde_json::Value, EvalRunError> {
     let mut v = identity_common(opts)?;
-    v["sim"] = serde_json::json!(format!("{:?}", opts.sim));
+    v["sim"] = serde_json::json!(format!("{:?}", opts.agent.sim));
     Ok(v)
 }
 
 /// The fields every version shares.
 fn identity_common(opts: &EvalOptions) -> Result<serde_json::Value, EvalRunError> {
-    let policy = match &opts.policy {
+    let policy = match &opts.agent.policy {
         None => serde_json::Value::Null,
         Some(p) => {
             let uar = match &p.uar {
@@ -248,10 +246,10 @@ fn identity_common(opts: &EvalOptions) -> Result<serde_json::Value, EvalRunError
     Ok(serde_json::json!({
         "model": opts.model_id,
         "episodes_digest": episodes,
-        "reasoning": format!("{:?}", opts.reasoning),
-        "modes": format!("{:?}", opts.modes),
-        "seed": opts.seed,
-        "parse_fallback": format!("{:?}", opts.parse_fallback),
+        "reasoning": format!("{:?}", opts.agent.reasoning),
+        "modes": format!("{:?}", opts.agent.modes),
+        "seed": opts.agent.seed,
+        "parse_fallback": format!("{:?}", opts.agent.parse_fallback),
         "policy": policy,
     }))
 }
@@ -730,26 +728,6 @@ pub struct AgentSpec {
     pub seed: u64,
 }
 
-/// The owned parts of an [`Agent`] (it borrows the modes and the UAR block), checked
-/// against the model's feature sizes: one construction for evaluation and serving.
-#[derive(Debug, Clone)]
-pub struct AgentParts {
-    /// Enabled modes.
-    pub modes: ModeSet,
-    /// The UAR block of a lambda-based trigger.
-    pub uar: Option<UarBlock>,
-    /// The trigger.
-    pub trigger: Trigger,
-    /// The prior.
-    pub prior: PriorConfig,
-    /// Loop settings.
-    pub cfg: AgentConfig,
-    /// Success radius, metres.
-    pub success_distance: f64,
-    /// Root seed.
-    pub seed: u64,
-}
-
 /// The trigger of a heuristic `reasoning` or, when given, a lambda-based `policy`, with
 /// the policy's UAR block and prior: how every evaluation (the CLI's, the server's, the
 /// Python step-by-step trigger) builds it.
@@ -784,9 +762,12 @@ pub fn build_trigger(
     Ok((Trigger::from_config(&cfg, lambda)?, uar, prior))
 }
 
-impl AgentParts {
-    /// Builds the trigger of `spec` and checks a UAR block against `dims` and the modes.
-    pub fn new(spec: &AgentSpec, dims: adanav::FeatureDims) -> Result<AgentParts, EvalRunError> {
+impl AgentSpec {
+    /// The agent of this spec: builds its trigger and checks a UAR block against the
+    /// model's feature sizes `dims` and the modes. One construction for evaluation, serving
+    /// and the budget search.
+    pub fn build(&self, dims: adanav::FeatureDims) -> Result<Agent, EvalRunError> {
+        let spec = self;
         let modes = ModeSet::from_kind(&spec.modes)?;
         let (trigger, uar, prior) = build_trigger(spec.reasoning, spec.policy.as_ref())?;
         if trigger.needs_uar() && uar.is_none() {
@@ -816,7 +797,7 @@ impl AgentParts {
                 .into());
             }
         }
-        Ok(AgentParts {
+        Ok(Agent {
             modes,
             uar,
             trigger,
@@ -832,21 +813,8 @@ impl AgentParts {
             },
             success_distance: spec.sim.agent.success_distance,
             seed: spec.seed,
-        })
-    }
-
-    /// The agent over these parts.
-    pub fn agent(&self) -> Agent<'_> {
-        Agent {
-            modes: &self.modes,
-            uar: self.uar.as_ref(),
-            trigger: self.trigger,
-            prior: self.prior,
-            cfg: self.cfg,
-            success_distance: self.success_distance,
-            seed: self.seed,
             scripts: None,
-        }
+        })
     }
 }
 
@@ -900,9 +868,8 @@ where
         .cloned()
         .collect();
     let skipped = selected.len() - todo.len();
-    let source = make_source(todo, opts.sim)?;
-    let parts = AgentParts::new(&opts.agent_spec(), model.feature_dims())?;
-    let agent = parts.agent();
+    let source = make_source(todo, opts.agent.sim)?;
+    let agent = opts.agent.build(model.feature_dims())?;
     let t0 = Instant::now();
     let mut ran = 0;
     // Continuous batching: a slot whose episode ends starts the next one at once. Each

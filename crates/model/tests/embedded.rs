@@ -908,7 +908,7 @@ fn oracle_reasoning_puts_the_oracle_text_of_the_pose_in_context() {
     use adanav::ModeSetKind;
     use adanav_model::embedded::oracle::{oracle_texts, progress_index, OracleInput};
     use adanav_model::embedded::trajectory::{desired_heading, RolloutSource, TrajectoryConfig};
-    use adanav_model::eval_run::{read_records, run_eval_in, EvalOptions, Reasoning};
+    use adanav_model::eval_run::{read_records, run_eval_in, AgentSpec, EvalOptions, Reasoning};
     use adanav_model::oracle_reasoning::{OracleEnvSource, OracleReasoner};
     use adanav_sim::config::AgentConfig;
     use adanav_sim::housegen::HouseConfig;
@@ -960,16 +960,18 @@ fn oracle_reasoning_puts_the_oracle_text_of_the_pose_in_context() {
         episodes: episodes.clone(),
         gt: None,
         out: out.path().to_path_buf(),
-        reasoning: Reasoning::Always,
-        modes: ModeSetKind::All,
+        agent: AgentSpec {
+            reasoning: Reasoning::Always,
+            modes: ModeSetKind::All,
+            seed: 0,
+            // The random model's texts seldom parse: walk on instead of stopping at once.
+            parse_fallback: Action::MoveForward,
+            sim,
+            policy: None,
+        },
         limit: Some(2),
         batch: 2,
         resume: false,
-        seed: 0,
-        // The random model's texts seldom parse: walk on instead of stopping at once.
-        parse_fallback: Action::MoveForward,
-        sim,
-        policy: None,
         model_id: serde_json::json!({"reasoning_text": "oracle"}),
     };
     let mut oracle = OracleReasoner::new(model);
@@ -1109,15 +1111,17 @@ fn a_budget_threshold_gives_the_asked_rate_on_its_calibration_episodes() {
         episodes: data.path().join("r2r/train/train.json.gz"),
         gt: None,
         out: out.path().to_path_buf(),
-        reasoning: Reasoning::None,
-        modes: adanav::ModeSetKind::All,
+        agent: AgentSpec {
+            reasoning: Reasoning::None,
+            modes: adanav::ModeSetKind::All,
+            seed: 0,
+            parse_fallback: adanav_sim::Action::TurnLeft,
+            sim,
+            policy: None,
+        },
         limit: None,
         batch: 3,
         resume: false,
-        seed: 0,
-        parse_fallback: adanav_sim::Action::TurnLeft,
-        sim,
-        policy: None,
         model_id: serde_json::Value::Null,
     };
     adanav_model::eval_run::run_eval(&mut model, &opts, |_| {}).unwrap();

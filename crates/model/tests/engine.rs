@@ -5,7 +5,7 @@
 use adanav::ModeSetKind;
 use adanav_eval::EpisodeRecord;
 use adanav_model::embedded::{EmbeddedModel, GenerationConfig};
-use adanav_model::eval_run::{read_records, run_eval, EvalOptions, Reasoning};
+use adanav_model::eval_run::{read_records, run_eval, AgentSpec, EvalOptions, Reasoning};
 use adanav_sim::Action;
 
 /// Entropies (nats) of the engine and of candle agree within this; decisions are equal.
@@ -57,15 +57,17 @@ fn records(
         episodes: episodes.to_path_buf(),
         gt: None,
         out: out.path().to_path_buf(),
-        reasoning: Reasoning::Always,
-        modes: ModeSetKind::Single(adanav_eval::ReasoningMode::Summary),
+        agent: AgentSpec {
+            reasoning: Reasoning::Always,
+            modes: ModeSetKind::Single(adanav_eval::ReasoningMode::Summary),
+            seed: 0,
+            parse_fallback: Action::Stop,
+            sim,
+            policy: None,
+        },
         limit: Some(n),
         batch,
         resume: false,
-        seed: 0,
-        parse_fallback: Action::Stop,
-        sim,
-        policy: None,
         model_id: serde_json::json!({}),
     };
     run_eval(&mut model, &opts, |_| {}).unwrap();

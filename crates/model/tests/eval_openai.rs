@@ -8,7 +8,9 @@ use std::collections::HashMap;
 use std::sync::Mutex;
 
 use adanav::ModeSetKind;
-use adanav_model::eval_run::{read_records, run_eval, EvalOptions, Reasoning, Throughput};
+use adanav_model::eval_run::{
+    read_records, run_eval, AgentSpec, EvalOptions, Reasoning, Throughput,
+};
 use adanav_model::parse::Fallback;
 use adanav_model::{OpenAiConfig, OpenAiModel, SimEnvConfig};
 use adanav_sim::dataset::{generate_dataset, DatasetConfig};
@@ -81,15 +83,17 @@ fn eval_runs_scores_and_resumes() {
         episodes: episodes.clone(),
         gt: None,
         out: out.clone(),
-        reasoning: Reasoning::Every(2),
-        modes: ModeSetKind::All,
+        agent: AgentSpec {
+            reasoning: Reasoning::Every(2),
+            modes: ModeSetKind::All,
+            seed: 0,
+            parse_fallback: Action::TurnLeft,
+            sim: SimEnvConfig::default(),
+            policy: None,
+        },
         limit: Some(3),
         batch: 2,
         resume: false,
-        seed: 0,
-        parse_fallback: Action::TurnLeft,
-        sim: SimEnvConfig::default(),
-        policy: None,
         model_id: cfg.identity(),
     };
     let mut model = OpenAiModel::new(cfg.clone()).unwrap();
@@ -134,7 +138,10 @@ fn eval_runs_scores_and_resumes() {
     // Resuming with another trigger or another served model is refused, naming what
     // differs; the records stay as they were.
     let other_trigger = EvalOptions {
-        reasoning: Reasoning::Always,
+        agent: AgentSpec {
+            reasoning: Reasoning::Always,
+            ..resumed.agent.clone()
+        },
         ..resumed.clone()
     };
     let err = run_eval(&mut model, &other_trigger, |_| {})

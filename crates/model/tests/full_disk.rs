@@ -7,7 +7,9 @@
 
 use adanav::ModeSetKind;
 use adanav_model::embedded::EmbeddedModel;
-use adanav_model::eval_run::{read_records, run_eval, EvalOptions, EvalRunError, Reasoning};
+use adanav_model::eval_run::{
+    read_records, run_eval, AgentSpec, EvalOptions, EvalRunError, Reasoning,
+};
 use adanav_sim::Action;
 
 fn set_file_size_limit(bytes: u64) {
@@ -64,15 +66,17 @@ fn a_run_whose_writes_fail_names_the_file_and_resumes_to_identical_records() {
         episodes: episodes.clone(),
         gt: None,
         out: out.to_path_buf(),
-        reasoning: Reasoning::None,
-        modes: ModeSetKind::Single(adanav_eval::ReasoningMode::Summary),
+        agent: AgentSpec {
+            reasoning: Reasoning::None,
+            modes: ModeSetKind::Single(adanav_eval::ReasoningMode::Summary),
+            seed: 0,
+            parse_fallback: Action::Stop,
+            sim,
+            policy: None,
+        },
         limit: None,
         batch: 2,
         resume,
-        seed: 0,
-        parse_fallback: Action::Stop,
-        sim,
-        policy: None,
         model_id: serde_json::json!({"test": "full disk"}),
     };
     let whole = tempfile::tempdir().unwrap();

@@ -13,7 +13,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use adanav::{action_entropy, ActRequest, EntropyBound, EpisodeStart, NavModel};
-use adanav_model::eval_run::{run_eval, EvalOptions, Reasoning, Throughput};
+use adanav_model::eval_run::{run_eval, AgentSpec, EvalOptions, Reasoning, Throughput};
 use adanav_model::{OpenAiConfig, OpenAiModel, RgbFrame, SimEnvConfig};
 use adanav_sim::dataset::{generate_dataset, DatasetConfig};
 use adanav_sim::Action;
@@ -187,15 +187,17 @@ fn llama_server_episodes_and_entropy_bracket() {
         episodes: data.join("r2r/val_unseen/val_unseen.json.gz"),
         gt: None,
         out: dir.path().join("run"),
-        reasoning: Reasoning::Every(3),
-        modes: adanav::ModeSetKind::All,
+        agent: AgentSpec {
+            reasoning: Reasoning::Every(3),
+            modes: adanav::ModeSetKind::All,
+            seed: 0,
+            parse_fallback: Action::TurnLeft,
+            sim,
+            policy: None,
+        },
         limit: Some(2),
         batch: 2,
         resume: false,
-        seed: 0,
-        parse_fallback: Action::TurnLeft,
-        sim,
-        policy: None,
         model_id: serde_json::Value::Null,
     };
     let mut model = OpenAiModel::new(OpenAiConfig {

@@ -5,7 +5,9 @@
 
 use adanav::ModeSetKind;
 use adanav_model::embedded::EmbeddedModel;
-use adanav_model::eval_run::{run_eval, EvalOptions, Reasoning, RUN_FILE, RUN_IDENTITY_VERSION};
+use adanav_model::eval_run::{
+    run_eval, AgentSpec, EvalOptions, Reasoning, RUN_FILE, RUN_IDENTITY_VERSION,
+};
 use adanav_model::SimEnvConfig;
 use adanav_sim::Action;
 
@@ -32,15 +34,17 @@ fn old_identities_resume_new_defaults_are_accepted_and_changes_are_refused() {
         episodes: episodes.clone(),
         gt: None,
         out: out.path().to_path_buf(),
-        reasoning: Reasoning::None,
-        modes: ModeSetKind::Single(adanav_eval::ReasoningMode::Summary),
+        agent: AgentSpec {
+            reasoning: Reasoning::None,
+            modes: ModeSetKind::Single(adanav_eval::ReasoningMode::Summary),
+            seed: 0,
+            parse_fallback: Action::Stop,
+            sim,
+            policy: None,
+        },
         limit: Some(limit),
         batch: 1,
         resume: true,
-        seed: 0,
-        parse_fallback: Action::Stop,
-        sim,
-        policy: None,
         model_id: serde_json::json!({"test": "identity"}),
     };
     run_eval(&mut model, &opts(1, sim), |_| {}).unwrap();

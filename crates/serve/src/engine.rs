@@ -18,8 +18,8 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use adanav::Agent;
 use adanav::{ActRequest, AgentEpisode, CoreError, Deciding, EpisodeStart, NavModel};
-use adanav_model::eval_run::AgentParts;
 use adanav_model::RgbFrame;
 use adanav_sim::{Action, Pose};
 use tokio::sync::oneshot;
@@ -94,7 +94,7 @@ struct StepJob {
 /// The model thread's state.
 pub struct Engine<M> {
     model: M,
-    parts: AgentParts,
+    agent: Agent,
     cfg: EngineConfig,
     sessions: HashMap<String, Session>,
     free_slots: BTreeSet<usize>,
@@ -119,11 +119,11 @@ fn session_id() -> String {
 }
 
 impl<M: NavModel<Obs = RgbFrame>> Engine<M> {
-    /// An engine over `model` with the agent of `parts`.
-    pub fn new(model: M, parts: AgentParts, cfg: EngineConfig, metrics: Arc<Metrics>) -> Self {
+    /// An engine over `model` with `agent`.
+    pub fn new(model: M, agent: Agent, cfg: EngineConfig, metrics: Arc<Metrics>) -> Self {
         Engine {
             model,
-            parts,
+            agent,
             cfg,
             sessions: HashMap::new(),
             free_slots: BTreeSet::new(),
@@ -258,7 +258,7 @@ impl<M: NavModel<Obs = RgbFrame>> Engine<M> {
                 format!("the instruction is longer than {MAX_INSTRUCTION_CHARS} characters"),
             ));
         }
-        let server_max = self.parts.cfg.max_steps;
+        let server_max = self.agent.cfg.max_steps;
         let max_steps = match req.settings.max_steps {
             None => server_max,
             Some(n) if (1..=server_max).contains(&n) => n,
@@ -308,7 +308,7 @@ impl<M: NavModel<Obs = RgbFrame>> Engine<M> {
             instruction: instruction.clone(),
             seed: 0,
         };
-        let agent = self.parts.agent();
+        let agent = &self.agent;
         let episode =
             match agent.begin_episode(&mut self.model, slot, start, "", req.settings.rollout_index)
             {
@@ -439,7 +439,7 @@ impl<M: NavModel<Obs = RgbFrame>> Engine<M> {
             .collect();
         if !due.is_empty() {
             let marks: Vec<_> = due.iter().map(|&k| work[k].0.episode.mark()).collect();
-            let agent = self.parts.agent();
+            let agent = &self.agent;
             let result = {
                 let mut items: Vec<Deciding<'_, RgbFrame>> = Vec::with_capacity(due.len());
                 for (k, (s, job)) in work.iter_mut().enumerate() {

@@ -9,8 +9,8 @@ use std::sync::mpsc::Sender;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
+use adanav::Agent;
 use adanav::NavModel;
-use adanav_model::eval_run::AgentParts;
 use adanav_model::RgbFrame;
 use axum::body::Bytes;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
@@ -133,18 +133,18 @@ impl Server {
     }
 }
 
-/// Binds `cfg.listen` and serves `model` with the agent of `parts` on the current tokio
+/// Binds `cfg.listen` and serves `model` with `agent` on the current tokio
 /// runtime until [`Server::shutdown`] or until `signal` completes.
 pub async fn start<M>(
     model: M,
-    parts: AgentParts,
+    agent: Agent,
     cfg: ServeConfig,
     signal: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> Result<Server>
 where
     M: NavModel<Obs = RgbFrame> + Send + 'static,
 {
-    parts.agent().check()?;
+    agent.check()?;
     if cfg.engine.max_sessions == 0 {
         return Err(ServeError::Config {
             field: "max_sessions",
@@ -166,12 +166,12 @@ where
         frame_width: cfg.engine.frame_width,
         frame_height: cfg.engine.frame_height,
         sim: cfg.sim,
-        max_steps: parts.cfg.max_steps,
-        seed: parts.seed,
+        max_steps: agent.cfg.max_steps,
+        seed: agent.seed,
         trigger: cfg.trigger.clone(),
     };
     let (tx, rx) = std::sync::mpsc::channel();
-    let engine = Engine::new(model, parts, cfg.engine, metrics.clone());
+    let engine = Engine::new(model, agent, cfg.engine, metrics.clone());
     let engine = std::thread::Builder::new()
         .name("adanav-model".into())
         .spawn(move || engine.run(rx))

@@ -5,7 +5,7 @@
 mod common;
 
 use adanav_eval::EpisodeRecord;
-use adanav_model::eval_run::{read_records, run_eval, EvalOptions, Reasoning};
+use adanav_model::eval_run::{read_records, run_eval, AgentSpec, EvalOptions, Reasoning};
 use adanav_serve::sim_robot::{run_sim_robots, FrameCodec};
 
 fn untimed(mut r: EpisodeRecord) -> EpisodeRecord {
@@ -30,15 +30,17 @@ fn http_episodes_match_in_process_eval() {
         episodes: episodes.clone(),
         gt: None,
         out: out.path().to_path_buf(),
-        reasoning,
-        modes: adanav::ModeSetKind::All,
+        agent: AgentSpec {
+            reasoning,
+            modes: adanav::ModeSetKind::All,
+            seed: parts.seed,
+            parse_fallback: parts.cfg.parse_fallback,
+            sim,
+            policy: None,
+        },
         limit: None,
         batch: 3,
         resume: false,
-        seed: parts.seed,
-        parse_fallback: parts.cfg.parse_fallback,
-        sim,
-        policy: None,
         model_id: serde_json::Value::Null,
     };
     run_eval(&mut model, &opts, |_| {}).unwrap();

@@ -24,7 +24,9 @@ use serde::Serialize;
 
 use adanav::ModeSetKind;
 use adanav_model::embedded::{CallStats, EmbeddedModel, GenerationConfig};
-use adanav_model::eval_run::{read_records, run_eval, EvalOptions, Reasoning, StepThroughput};
+use adanav_model::eval_run::{
+    read_records, run_eval, AgentSpec, EvalOptions, Reasoning, StepThroughput,
+};
 use adanav_model::ParserConfig;
 
 /// Arguments of `adanav bench-model`.
@@ -303,15 +305,17 @@ fn measure(
         episodes: args.episodes.clone(),
         gt: None,
         out: tmp.path().to_path_buf(),
-        reasoning,
-        modes: ModeSetKind::All,
+        agent: AgentSpec {
+            reasoning,
+            modes: ModeSetKind::All,
+            seed: 0,
+            parse_fallback: ParserConfig::default().fallback.action(),
+            sim: model.sim_config(),
+            policy: None,
+        },
         limit: Some(args.episodes_per_run),
         batch,
         resume: false,
-        seed: 0,
-        parse_fallback: ParserConfig::default().fallback.action(),
-        sim: model.sim_config(),
-        policy: None,
         model_id: serde_json::Value::Null,
     };
     model.reset_call_stats();

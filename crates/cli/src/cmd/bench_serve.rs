@@ -69,12 +69,11 @@ fn baseline(
     eps: &[adanav_sim::Episode],
     batch: usize,
 ) -> anyhow::Result<(u64, f64)> {
-    let (model, parts, sim) = flags.load()?;
+    let (model, agent, sim) = flags.load()?;
     let Loaded::Embedded(mut model) = model else {
         bail!("bench-serve measures the embedded model");
     };
     let source = SimEnvSource::new(eps.to_vec(), sim)?;
-    let agent = parts.agent();
     let mut steps = 0u64;
     let t0 = Instant::now();
     let envs = (0..source.len()).map(|i| source.make(i).map(|e| (e, 0u64)));
@@ -107,7 +106,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let (b_steps, b_wall) = baseline(&args.model, base_eps, args.baseline_batch)?;
     let base_rate = b_steps as f64 / b_wall.max(1e-9);
 
-    let (model, parts, sim) = args.model.load()?;
+    let (model, agent, sim) = args.model.load()?;
     if !matches!(model, Loaded::Embedded(_)) {
         bail!("bench-serve measures the embedded model");
     }
@@ -119,9 +118,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         idle_timeout_s: 300.0,
         batch_wait_ms: args.batch_wait_ms,
     };
-    let cfg = flags.config(sim, format!("{:?}", parts.trigger))?;
+    let cfg = flags.config(sim, format!("{:?}", agent.trigger))?;
     let rt = super::serve::runtime()?;
-    let server = super::serve::start(&rt, model, parts, cfg, std::future::pending())?;
+    let server = super::serve::start(&rt, model, agent, cfg, std::future::pending())?;
     let client = NavClient::new(
         &format!("http://{}", server.addr),
         None,

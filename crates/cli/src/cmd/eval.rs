@@ -15,8 +15,8 @@ use adanav_model::budget::{calibrate_threshold, BudgetPoint};
 use adanav_model::embedded::GenerationConfig;
 use adanav_model::eval_run::StepThroughput;
 use adanav_model::eval_run::{
-    run_eval, run_eval_in, write_throughput, EvalOptions, EvalRunError, LearnedPolicy, Reasoning,
-    Throughput,
+    run_eval, run_eval_in, write_throughput, AgentSpec, EvalOptions, EvalRunError, LearnedPolicy,
+    Reasoning, Throughput,
 };
 use adanav_model::oracle_reasoning::{OracleEnvSource, OracleReasoner, ReasoningText};
 use adanav_model::SimEnvSource;
@@ -120,7 +120,7 @@ fn existing_splits(data: &Path) -> Vec<String> {
     have
 }
 
-/// Sets `opts.policy`'s threshold for `args.budget`: read from `<out>/budget.json` when
+/// Sets `opts.agent.policy`'s threshold for `args.budget`: read from `<out>/budget.json` when
 /// resuming a run that has one, else searched on the budget split with `model` over
 /// envs from `make_source` and written there.
 fn apply_budget<M, S>(
@@ -169,11 +169,10 @@ where
             .episodes;
         episodes.truncate(args.budget_episodes);
         let n = episodes.len();
-        let source = make_source(episodes, opts.sim)
+        let source = make_source(episodes, opts.agent.sim)
             .with_context(|| format!("loading {}", path.display()))?;
-        let spec = opts.agent_spec();
         eprintln!("choosing the threshold for {budget} calls/episode on {n} {split} episodes");
-        let p = calibrate_threshold(model, &spec, &source, budget, opts.batch, |l| {
+        let p = calibrate_threshold(model, &opts.agent, &source, budget, opts.batch, |l| {
             eprintln!("{l}")
         })
         .with_context(|| format!("choosing the budget threshold on {}", path.display()))?;
@@ -186,7 +185,7 @@ where
         "budget {budget}: threshold {:.6} ({:.2} calls/episode on the calibration episodes)",
         point.threshold, point.calls_per_episode
     );
-    match opts.policy.as_mut() {
+    match opts.agent.policy.as_mut() {
         Some(p) => p.threshold = Some(point.threshold),
         None => bail!("--budget needs --reasoning prior, learned or adanav"),
     }
@@ -294,15 +293,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         episodes: episodes.clone(),
         gt: args.gt.clone(),
         out: args.out.clone(),
-        reasoning,
-        modes,
+        agent: AgentSpec {
+            reasoning,
+            modes,
+            seed: args.seed,
+            parse_fallback: adanav_sim::Action::Stop,
+            sim: Default::default(),
+            policy,
+        },
         limit: args.limit,
         batch: args.batch,
         resume: args.resume,
-        seed: args.seed,
-        parse_fallback: adanav_sim::Action::Stop,
-        sim: Default::default(),
-        policy,
         model_id: serde_json::Value::Null,
     };
     if let ModelArg::Embedded = args.model {
@@ -311,8 +312,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             instruction_spans: args.choice.instruction_spans(),
             ..GenerationConfig::default()
         });
-        opts.sim = model.sim_config();
-        opts.parse_fallback = ParserConfig::default().fallback.action();
+        opts.agent.sim = model.sim_config();
+        opts.agent.parse_fallback = ParserConfig::default().fallback.action();
         opts.model_id = model.identity().context("digesting the model's weights")?;
         args.trigger.check_calibration(&opts.model_id)?;
         let eval_context = || eval_failed(format!("evaluating {}", episodes.display()));
@@ -369,8 +370,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         bail!("--reasoning-text oracle needs --model embedded (it inserts texts into the embedded model's context)");
     }
     let cfg = args.openai.resolve()?;
-    opts.sim = sim_config(&cfg);
-    opts.parse_fallback = cfg.parser.fallback.action();
+    opts.agent.sim = sim_config(&cfg);
+    opts.agent.parse_fallback = cfg.parser.fallback.action();
     opts.model_id = cfg.identity();
     args.trigger.check_calibration(&opts.model_id)?;
     let mut model = OpenAiModel::new(cfg).context("setting up the OpenAI-compatible backend")?;

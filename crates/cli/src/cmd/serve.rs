@@ -9,8 +9,9 @@ use std::time::Duration;
 
 use anyhow::{bail, Context};
 
+use adanav::Agent;
 use adanav_model::embedded::GenerationConfig;
-use adanav_model::eval_run::{AgentParts, AgentSpec};
+use adanav_model::eval_run::AgentSpec;
 use adanav_model::{OpenAiModel, ParserConfig, SimEnvConfig};
 use adanav_serve::protocol::SimSettings;
 use adanav_serve::{EngineConfig, ServeConfig};
@@ -78,8 +79,8 @@ pub enum Loaded {
 }
 
 impl ModelFlags {
-    /// The model, the agent's parts and the simulator settings the model expects.
-    pub fn load(&self) -> anyhow::Result<(Loaded, AgentParts, SimEnvConfig)> {
+    /// The model, the agent and the simulator settings the model expects.
+    pub fn load(&self) -> anyhow::Result<(Loaded, Agent, SimEnvConfig)> {
         let embedded = matches!(self.model, ModelArg::Embedded);
         let (reasoning, policy, modes) = self.trigger.resolve(self.choice.modes(embedded))?;
         let (model, sim, fallback, dims) = match self.model {
@@ -109,19 +110,17 @@ impl ModelFlags {
                 (Loaded::OpenAi(Box::new(m)), sim, fallback, dims)
             }
         };
-        let parts = AgentParts::new(
-            &AgentSpec {
-                reasoning,
-                modes,
-                policy,
-                sim,
-                parse_fallback: fallback,
-                seed: self.seed,
-            },
-            dims,
-        )
+        let agent = AgentSpec {
+            reasoning,
+            modes,
+            policy,
+            sim,
+            parse_fallback: fallback,
+            seed: self.seed,
+        }
+        .build(dims)
         .context("building the trigger")?;
-        Ok((model, parts, sim))
+        Ok((model, agent, sim))
     }
 }
 
@@ -212,15 +211,15 @@ pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
 pub fn start(
     rt: &tokio::runtime::Runtime,
     model: Loaded,
-    parts: AgentParts,
+    agent: Agent,
     cfg: ServeConfig,
     signal: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<adanav_serve::Server> {
     let listen = cfg.listen;
     let server = rt.block_on(async move {
         match model {
-            Loaded::Embedded(m) => adanav_serve::start(*m, parts, cfg, signal).await,
-            Loaded::OpenAi(m) => adanav_serve::start(*m, parts, cfg, signal).await,
+            Loaded::Embedded(m) => adanav_serve::start(*m, agent, cfg, signal).await,
+            Loaded::OpenAi(m) => adanav_serve::start(*m, agent, cfg, signal).await,
         }
     });
     server.with_context(|| format!("starting the server on {listen}"))
@@ -228,14 +227,14 @@ pub fn start(
 
 /// Run the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let (model, parts, sim) = args.model.load()?;
-    let trigger = format!("{:?}", parts.trigger);
+    let (model, agent, sim) = args.model.load()?;
+    let trigger = format!("{:?}", agent.trigger);
     let cfg = args.server.config(sim, trigger)?;
     let rt = runtime()?;
     let server = start(
         &rt,
         model,
-        parts,
+        agent,
         cfg,
         adanav_serve::server::shutdown_signal(),
     )?;

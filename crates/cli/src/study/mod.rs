@@ -642,15 +642,17 @@ impl Study {
             episodes: episodes.to_path_buf(),
             gt: None,
             out: out.clone(),
-            reasoning,
-            modes,
+            agent: AgentSpec {
+                reasoning,
+                modes,
+                seed: self.cfg.seed,
+                parse_fallback: ParserConfig::default().fallback.action(),
+                sim: self.sim_config(),
+                policy,
+            },
             limit: Some(limit),
             batch: self.cfg.batch,
             resume: true,
-            seed: self.cfg.seed,
-            parse_fallback: ParserConfig::default().fallback.action(),
-            sim: self.sim_config(),
-            policy,
             model_id: self.model_id()?,
         };
         let progress = |p: &EvalProgress| {

@@ -5,9 +5,10 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
+use adanav::Agent;
 use adanav::NavModel;
 use adanav_model::embedded::EmbeddedModel;
-use adanav_model::eval_run::{AgentParts, AgentSpec, Reasoning};
+use adanav_model::eval_run::{AgentSpec, Reasoning};
 use adanav_model::{ParserConfig, RgbFrame, SimEnvConfig};
 use adanav_serve::protocol::SimSettings;
 use adanav_serve::{EngineConfig, ServeConfig, Server};
@@ -36,18 +37,16 @@ pub fn dataset(n: usize) -> (tempfile::TempDir, PathBuf) {
 }
 
 /// The agent `adanav eval --reasoning <reasoning>` builds for `model`.
-pub fn parts(model: &impl NavModel, sim: SimEnvConfig, reasoning: Reasoning) -> AgentParts {
-    AgentParts::new(
-        &AgentSpec {
-            reasoning,
-            modes: adanav::ModeSetKind::All,
-            policy: None,
-            sim,
-            parse_fallback: ParserConfig::default().fallback.action(),
-            seed: 7,
-        },
-        model.feature_dims(),
-    )
+pub fn parts(model: &impl NavModel, sim: SimEnvConfig, reasoning: Reasoning) -> Agent {
+    AgentSpec {
+        reasoning,
+        modes: adanav::ModeSetKind::All,
+        policy: None,
+        sim,
+        parse_fallback: ParserConfig::default().fallback.action(),
+        seed: 7,
+    }
+    .build(model.feature_dims())
     .unwrap()
 }
 
@@ -82,7 +81,7 @@ pub struct Running {
 impl Running {
     pub fn start<M: NavModel<Obs = RgbFrame> + Send + 'static>(
         model: M,
-        parts: AgentParts,
+        agent: Agent,
         cfg: ServeConfig,
     ) -> Running {
         let rt = tokio::runtime::Builder::new_multi_thread()
@@ -93,7 +92,7 @@ impl Running {
         let server = rt
             .block_on(adanav_serve::start(
                 model,
-                parts,
+                agent,
                 cfg,
                 std::future::pending(),
             ))
