@@ -6,8 +6,15 @@ The Rust crates are the implementation; this package binds them (``adanav._nativ
 - ``adanav.metrics``: the VLN-CE metrics and ``adanav score``;
 - ``adanav.plugin``: AdaNav around a Python model (and optionally a Python env): evaluation,
   training of the UAR block, and the trigger alone;
-- ``adanav.ray``: evaluation and training rollouts sharded over Ray actors.
+- ``adanav.ray``: evaluation and training rollouts sharded over Ray actors;
+- ``adanav.results``: the typed results these return (frozen dataclasses with
+  ``as_dict()``).
 """
+
+from __future__ import annotations
+
+import os
+from typing import Optional
 
 import gymnasium as _gym
 
@@ -19,12 +26,27 @@ from ._native import (  # noqa: F401
     default_checkpoint,
 )
 from ._native import generate_dataset as _generate_dataset
-from . import metrics  # noqa: F401
+from . import metrics, results  # noqa: F401
+from ._typing import StrPath
 from .plugin import Trigger, action_entropy, evaluate, evaluate_embedded, train  # noqa: F401
+from .results import (  # noqa: F401
+    DatasetSummary,
+    EmbeddedEvalSummary,
+    EvalSummary,
+    MetricsReport,
+    TrainResult,
+)
 
 __all__ = [
     "AdanavError",
+    "DatasetSummary",
+    "EmbeddedEvalSummary",
+    "EvalSummary",
+    "INSTR_FEATURE_DIM",
+    "MetricsReport",
+    "OBS_FEATURE_DIM",
     "Simulator",
+    "TrainResult",
     "Trigger",
     "action_entropy",
     "default_checkpoint",
@@ -32,15 +54,19 @@ __all__ = [
     "evaluate_embedded",
     "generate_dataset",
     "metrics",
+    "results",
     "train",
 ]
 
 
-def generate_dataset(out, train=3000, val_seen=1000, val_unseen=1000, train_houses=None,
-                     val_unseen_houses=None, seed=0):
-    """``adanav generate``: R2R-CE and RxR-CE episodes with gt files under ``out``."""
-    return _generate_dataset(str(out), train, val_seen, val_unseen, train_houses,
-                             val_unseen_houses, seed)
+def generate_dataset(out: StrPath, train: int = 3000, val_seen: int = 1000,
+                     val_unseen: int = 1000, train_houses: Optional[int] = None,
+                     val_unseen_houses: Optional[int] = None, seed: int = 0) -> DatasetSummary:
+    """``adanav generate``: R2R-CE and RxR-CE episodes with gt files under ``out``. Returns
+    a :class:`~adanav.results.DatasetSummary` (per split: episodes, houses, mean geodesic
+    distance, ...; the R2R vocabulary size)."""
+    return DatasetSummary.from_native(_generate_dataset(
+        os.fspath(out), train, val_seen, val_unseen, train_houses, val_unseen_houses, seed))
 
 
 if "adanav/VLNCE-v0" not in _gym.registry:

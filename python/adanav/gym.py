@@ -21,17 +21,25 @@ from __future__ import annotations
 
 import os
 import string
+from typing import Any, Optional
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from numpy.typing import ArrayLike, NDArray
 
 from ._native import Simulator
+from ._typing import Resolution, StrPath
 
 ACTIONS = ("STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT")
 
+#: An observation: ``{"rgb": uint8 (H, W, 3), "instruction": str}`` (batched in the
+#: vector env: (N, H, W, 3) and a tuple of N instructions).
+Obs = dict[str, Any]
 
-def dataset_files(data, split, dataset="r2r"):
+
+def dataset_files(data: StrPath, split: str,
+                  dataset: str = "r2r") -> tuple[str, Optional[str]]:
     """The episodes and gt files of ``split`` in a generated dataset directory."""
     if dataset == "r2r":
         stem = split
@@ -49,20 +57,23 @@ def dataset_files(data, split, dataset="r2r"):
     return episodes, (gt if os.path.isfile(gt) else None)
 
 
-def _resolution(resolution):
+def _resolution(resolution: Resolution) -> tuple[int, int]:
     if isinstance(resolution, int):
         return resolution, resolution
     w, h = resolution
     return int(w), int(h)
 
 
-class VLNCEEnv(gym.Env):
+class VLNCEEnv(gym.Env[Obs, int]):
     """One VLN-CE episode at a time on the embedded simulator (see the module docstring)."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 4}
 
-    def __init__(self, data="data/default", split="val_unseen", resolution=224, dataset="r2r",
-                 episodes=None, gt=None, max_steps=None, hfov_deg=None, render_mode=None):
+    def __init__(self, data: StrPath = "data/default", split: str = "val_unseen",
+                 resolution: Resolution = 224, dataset: str = "r2r",
+                 episodes: Optional[StrPath] = None, gt: Optional[StrPath] = None,
+                 max_steps: Optional[int] = None, hfov_deg: Optional[float] = None,
+                 render_mode: Optional[str] = None) -> None:
         if episodes is None:
             episodes, found_gt = dataset_files(data, split, dataset)
             gt = gt if gt is not None else found_gt
@@ -85,15 +96,16 @@ class VLNCEEnv(gym.Env):
             "instruction": spaces.Text(max_length=max(1, max(len(t) for t in instructions)),
                                        min_length=0, charset=frozenset(chars)),
         })
-        self.action_space = spaces.Discrete(4)
-        self._frame = None
+        self.action_space = spaces.Discrete(4)  # type: ignore[assignment]  # ids 0..3
+        self._frame: Optional[NDArray[np.uint8]] = None
         self._obs_instruction = ""
         self._distance = 0.0
         self._over = True
+        self.episode_id = ""
 
-    def _info(self, end):
+    def _info(self, end: bool) -> dict[str, Any]:
         position, heading = self.sim.pose()
-        info = {
+        info: dict[str, Any] = {
             "episode_id": self.episode_id,
             "position": np.asarray(position, dtype=np.float64),
             "heading": float(heading),
@@ -104,7 +116,8 @@ class VLNCEEnv(gym.Env):
             info["metrics"] = self.sim.metrics()
         return info
 
-    def reset(self, *, seed=None, options=None):
+    def reset(self, *, seed: Optional[int] = None,
+              options: Optional[dict[str, Any]] = None) -> tuple[Obs, dict[str, Any]]:
         super().reset(seed=seed)
         episode_id = (options or {}).get("episode_id")
         if episode_id is None:
@@ -120,7 +133,7 @@ class VLNCEEnv(gym.Env):
         self._over = False
         return {"rgb": frame, "instruction": instruction}, self._info(False)
 
-    def step(self, action):
+    def step(self, action: int) -> tuple[Obs, float, bool, bool, dict[str, Any]]:
         if self._over:
             raise RuntimeError("the episode is over: call reset()")
         frame, stopped, capped = self.sim.step(int(action))
@@ -134,13 +147,13 @@ class VLNCEEnv(gym.Env):
         obs = {"rgb": frame, "instruction": self._obs_instruction}
         return obs, reward, bool(stopped), bool(capped), self._info(self._over)
 
-    def render(self):
+    def render(self) -> Optional[NDArray[np.uint8]]:
         if self.render_mode == "rgb_array":
             return self._frame
         return None
 
 
-class VLNCEVectorEnv(gym.vector.VectorEnv):
+class VLNCEVectorEnv(gym.vector.VectorEnv[Obs, Any, Any]):
     """N episodes stepped together in Rust (one call steps and renders every slot on a thread
     pool and returns one (N, H, W, 3) array): ``gymnasium.make_vec("adanav/VLNCE-v0",
     num_envs=N, ...)``. Autoreset is Gymnasium's next-step mode: the step after an episode
@@ -148,11 +161,13 @@ class VLNCEVectorEnv(gym.vector.VectorEnv):
     ``distance_to_goal``, ``position``, ``heading``, ``episode_id``, and ``metrics`` (a dict
     where ``_metrics`` is True: the episode ended at this step)."""
 
-    metadata = {"autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP}
+    metadata: dict[str, Any] = {"autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs=4, data="data/default", split="val_unseen", resolution=224,
-                 dataset="r2r", episodes=None, gt=None, max_steps=None, hfov_deg=None,
-                 threads=None, render_mode=None):
+    def __init__(self, num_envs: int = 4, data: StrPath = "data/default",
+                 split: str = "val_unseen", resolution: Resolution = 224, dataset: str = "r2r",
+                 episodes: Optional[StrPath] = None, gt: Optional[StrPath] = None,
+                 max_steps: Optional[int] = None, hfov_deg: Optional[float] = None,
+                 threads: Optional[int] = None, render_mode: Optional[str] = None) -> None:
         from ._native import BatchSimulator
         if episodes is None:
             episodes, found_gt = dataset_files(data, split, dataset)
@@ -181,15 +196,15 @@ class VLNCEVectorEnv(gym.vector.VectorEnv):
         self._distance = np.zeros(self.num_envs)
         self._ids = [""] * self.num_envs
 
-    def _pick(self):
+    def _pick(self) -> int:
         return int(self.np_random.integers(len(self.episode_ids)))
 
-    def _obs(self, frames):
+    def _obs(self, frames: NDArray[np.uint8]) -> Obs:
         return {"rgb": frames, "instruction": tuple(self._instructions[e] for e in self._ids)}
 
-    def _infos(self, ended):
+    def _infos(self, ended: NDArray[np.bool_]) -> tuple[dict[str, Any], NDArray[np.float64]]:
         states = self.sim.states()
-        infos = {
+        infos: dict[str, Any] = {
             "episode_id": np.array(self._ids, dtype=object),
             "position": np.array([s[0] for s in states], dtype=np.float64),
             "heading": np.array([s[1] for s in states], dtype=np.float64),
@@ -201,7 +216,8 @@ class VLNCEVectorEnv(gym.vector.VectorEnv):
             infos["_metrics"] = ended.copy()
         return infos, np.array([s[2] for s in states], dtype=np.float64)
 
-    def reset(self, *, seed=None, options=None):
+    def reset(self, *, seed: Optional[int] = None,
+              options: Optional[dict[str, Any]] = None) -> tuple[Obs, dict[str, Any]]:
         super().reset(seed=seed)
         ids = (options or {}).get("episode_ids")
         if ids is not None:
@@ -218,7 +234,8 @@ class VLNCEVectorEnv(gym.vector.VectorEnv):
         infos, self._distance = self._infos(np.zeros(self.num_envs, dtype=bool))
         return self._obs(frames), infos
 
-    def step(self, actions):
+    def step(self, actions: ArrayLike) -> tuple[Obs, NDArray[np.float64], NDArray[np.bool_],
+                                                NDArray[np.bool_], dict[str, Any]]:
         actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
         resets = [self._pick() if r else -1 for r in self._needs_reset]
         frames, stopped, capped, self._ids = self.sim.step(actions.tolist(), resets)

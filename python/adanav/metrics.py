@@ -9,8 +9,10 @@
 
 Metric keys: ``distance_to_goal`` (NE), ``success`` (SR), ``oracle_success`` (OS), ``spl``,
 ``path_length`` (TL), ``steps_taken``, ``oracle_distance_to_goal``, ``ndtw``, ``sdtw``.
-The returned dict is ``metrics.json`` (non-finite values as floats): ``aggregate`` holds the
-means, ``per_episode`` each episode's values.
+The scoring functions return ``metrics.json`` as a :class:`~adanav.results.MetricsReport`
+(non-finite values as floats; ``as_dict()`` for the plain dict): ``aggregate`` holds the
+means, ``per_episode`` each episode's values; :func:`episode_metrics` returns an
+:class:`~adanav.results.EpisodeMetrics`.
 """
 
 from __future__ import annotations
@@ -18,32 +20,33 @@ from __future__ import annotations
 import json
 import math
 import os
+from typing import Any, Mapping, Optional, Sequence, Union, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import _native
+from ._typing import StrPath
+from .results import EpisodeMetrics, MetricsReport
+
+__all__ = ["EpisodeMetrics", "MetricsReport", "episode_metrics", "score", "score_files",
+           "score_records"]
+
+#: One episode's trajectory: entries ``{"position", "heading", "stop"}`` (entry 0 the reset
+#: state), or arrays ``(positions (T, 3), stops (T,))`` / ``(positions, stops, headings)``.
+Trajectory = Union[Sequence[Mapping[str, Any]], tuple[ArrayLike, ...]]
 
 
-_NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
+def _load(text: str) -> MetricsReport:
+    # metrics.json spells non-finite values as strings (JSON has no inf / NaN); the
+    # result's floats read them.
+    return MetricsReport.from_json(text)
 
 
-def _floats(v):
-    # metrics.json spells non-finite values as strings (JSON has no inf / NaN).
-    if isinstance(v, dict):
-        return {k: _floats(x) for k, x in v.items()}
-    if isinstance(v, list):
-        return [_floats(x) for x in v]
-    if isinstance(v, str) and v in _NON_FINITE:
-        return _NON_FINITE[v]
-    return v
-
-
-def _load(text):
-    return _floats(json.loads(text))
-
-
-def score_files(episodes, gt, trajectories, distance="geodesic", dtw="fast", aggregate="vlnce",
-                threshold=3.0, missing="reset", out=None):
+def score_files(episodes: StrPath, gt: StrPath, trajectories: StrPath,
+                distance: str = "geodesic", dtw: str = "fast", aggregate: str = "vlnce",
+                threshold: float = 3.0, missing: str = "reset",
+                out: Optional[StrPath] = None) -> MetricsReport:
     """``adanav score --episodes E --gt G --trajectories T`` (``out``: also write
     metrics.json and records.jsonl there)."""
     return _load(_native.score_files(os.fspath(episodes), os.fspath(gt), os.fspath(trajectories),
@@ -51,18 +54,19 @@ def score_files(episodes, gt, trajectories, distance="geodesic", dtw="fast", agg
                                      None if out is None else os.fspath(out)))
 
 
-def _number(v):
-    v = float(v)
-    if math.isfinite(v):
-        return v
-    return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
+def _number(v: Any) -> Union[float, str]:
+    x = float(v)
+    if math.isfinite(x):
+        return x
+    return "nan" if math.isnan(x) else ("inf" if x > 0 else "-inf")
 
 
-def _entries(episode_id, traj):
+def _entries(episode_id: Any, traj: Trajectory) -> list[dict[str, Any]]:
     if isinstance(traj, tuple) and len(traj) in (2, 3):
         positions = np.asarray(traj[0], dtype=np.float64)
         stops = np.asarray(traj[1], dtype=bool)
-        headings = np.zeros(len(positions)) if len(traj) == 2 else np.asarray(traj[2], float)
+        headings = (np.zeros(len(positions)) if len(traj) == 2
+                    else np.asarray(traj[2], dtype=np.float64))
         if positions.ndim != 2 or positions.shape[1] != 3:
             raise ValueError(f"episode {episode_id}: positions must have shape (T, 3), "
                              f"got {positions.shape}")
@@ -72,7 +76,8 @@ def _entries(episode_id, traj):
         return [{"position": [_number(x) for x in p], "heading": _number(h), "stop": bool(s)}
                 for p, s, h in zip(positions, stops, headings)]
     out = []
-    for i, e in enumerate(traj):
+    for i, entry in enumerate(traj):
+        e = cast(Mapping[str, Any], entry)
         try:
             out.append({"position": [_number(x) for x in e["position"]],
                         "heading": _number(e.get("heading", 0.0)), "stop": bool(e["stop"])})
@@ -82,8 +87,10 @@ def _entries(episode_id, traj):
     return out
 
 
-def score(episodes, gt, trajectories, distance="geodesic", dtw="fast", aggregate="vlnce",
-          threshold=3.0, missing="reset", out=None):
+def score(episodes: StrPath, gt: StrPath, trajectories: Mapping[Any, Trajectory],
+          distance: str = "geodesic", dtw: str = "fast", aggregate: str = "vlnce",
+          threshold: float = 3.0, missing: str = "reset",
+          out: Optional[StrPath] = None) -> MetricsReport:
     """:func:`score_files` over in-memory trajectories (entry 0 the reset state, then one per
     env step; the episode ends at the entry with ``stop``)."""
     body = {str(k): _entries(k, v) for k, v in trajectories.items()}
@@ -92,24 +99,27 @@ def score(episodes, gt, trajectories, distance="geodesic", dtw="fast", aggregate
                                             None if out is None else os.fspath(out)))
 
 
-def score_records(episodes, gt, records, out=None):
+def score_records(episodes: StrPath, gt: StrPath, records: StrPath,
+                  out: Optional[StrPath] = None) -> MetricsReport:
     """Scores a records.jsonl as ``adanav eval`` scores its own run (``out``: write
     metrics.json there)."""
     return _load(_native.score_records(os.fspath(episodes), os.fspath(gt), os.fspath(records),
                                        None if out is None else os.fspath(out)))
 
 
-def episode_metrics(positions, stop, reference, goals, threshold=3.0, dtw="fast"):
+def episode_metrics(positions: ArrayLike, stop: bool, reference: ArrayLike, goals: ArrayLike,
+                    threshold: float = 3.0, dtw: str = "fast") -> EpisodeMetrics:
     """One episode's metrics: ``positions`` (T, 3) with entry 0 the reset position, whether
     the last step was STOP, the gt ``reference`` path (K, 3) for nDTW and the ``goals``
     (G, 3) (straight-line distance to the nearest)."""
-    return _native.episode_metrics(_rows("positions", positions), bool(stop),
-                                   _rows("reference", reference), _rows("goals", goals),
-                                   float(threshold), dtw)
+    return EpisodeMetrics.from_json(_native.episode_metrics(
+        _rows("positions", positions), bool(stop), _rows("reference", reference),
+        _rows("goals", goals), float(threshold), dtw))
 
 
-def _rows(name, a):
-    a = np.asarray(a, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != 3:
-        raise ValueError(f"{name} must have shape (N, 3), got {a.shape}")
-    return a.tolist()
+def _rows(name: str, a: ArrayLike) -> list[list[float]]:
+    arr = np.asarray(a, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (N, 3), got {arr.shape}")
+    rows: list[list[float]] = arr.tolist()
+    return rows

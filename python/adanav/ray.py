@@ -25,10 +25,13 @@ import json
 import os
 import sys
 import time
+from typing import Any, Callable, Optional, Sequence, Tuple
 
 import ray
 
 from . import _native
+from ._typing import EnvFactory, Resolution, StrPath
+from .results import EvalSummary, MetricsReport, RayEvalSummary, RayTrainResult, TrainResult
 
 PLAN_FILE = "ray_plan.json"
 #: Record fields that hold wall times: they differ between any two runs.
@@ -36,7 +39,7 @@ TIMING_FIELDS = ("wall_ms",)
 STEP_TIMING_FIELDS = ("model_ms",)
 
 
-def _digest(path):
+def _digest(path: StrPath) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -44,10 +47,10 @@ def _digest(path):
     return h.hexdigest()
 
 
-def read_records(path):
+def read_records(path: StrPath) -> list[dict[str, Any]]:
     """The records of a records.jsonl (a torn last line, from a kill mid-write, is
     skipped; the Rust reader drops it from the file when the shard resumes)."""
-    out = []
+    out: list[dict[str, Any]] = []
     if not os.path.exists(path):
         return out
     with open(path, encoding="utf-8") as f:
@@ -64,7 +67,7 @@ def read_records(path):
     return out
 
 
-def without_timings(record):
+def without_timings(record: dict[str, Any]) -> dict[str, Any]:
     """A record without its wall-time fields (for comparing runs)."""
     r = {k: v for k, v in record.items() if k not in TIMING_FIELDS}
     r["steps"] = [{k: v for k, v in s.items() if k not in STEP_TIMING_FIELDS}
@@ -72,7 +75,7 @@ def without_timings(record):
     return r
 
 
-def _threads_env(num_cpus):
+def _threads_env(num_cpus: int) -> dict[str, Any]:
     """An actor's threads match its CPUs: the embedded model runs slots on
     ADANAV_SLOT_THREADS threads (default: every core of the machine, which N actors on one
     machine would oversubscribe N times)."""
@@ -80,27 +83,27 @@ def _threads_env(num_cpus):
     return {"env_vars": {"ADANAV_SLOT_THREADS": n, "RAYON_NUM_THREADS": n}}
 
 
-def _episode_ids(episodes):
+def _episode_ids(episodes: StrPath) -> list[str]:
     return [e for e, _ in _native.episode_list(os.fspath(episodes))]
 
 
 class _Worker:
     """One Ray actor: runs shards with objects it builds itself."""
 
-    def __init__(self, spec):
+    def __init__(self, spec: dict[str, Any]) -> None:
         self.spec = spec
         self.model_factory = spec.get("model_factory")
         self.env_factory = spec.get("env_factory")
 
-    def pid(self):
+    def pid(self) -> int:
         return os.getpid()
 
-    def run(self, shard_dir):
+    def run(self, shard_dir: str) -> EvalSummary:
         from . import plugin
         s = self.spec
         episodes = os.path.join(shard_dir, "episodes.json.gz")
-        gt = os.path.join(shard_dir, "episodes_gt.json.gz")
-        gt = gt if os.path.exists(gt) else None
+        gt_file = os.path.join(shard_dir, "episodes_gt.json.gz")
+        gt = gt_file if os.path.exists(gt_file) else None
         common = dict(gt=gt, reasoning=s["reasoning"], uar=s["uar"],
                       calibration=s["calibration"], batch=s["batch"],
                       resume=True, seed=s["seed"])
@@ -119,11 +122,16 @@ class Evaluation:
     the end (restarting dead actors) and merges; ``actors`` maps shard index to the actor
     running it (what a test kills)."""
 
-    def __init__(self, episodes, out, workers=2, shards_per_worker=2, checkpoint=None,
-                 model_factory=None, env_factory=None, gt=None, reasoning="none", uar=None,
-                 calibration=None, modes=None, batch=8, seed=0, resume=False,
-                 resolution=224, max_steps=None, model_id=None, max_restarts=3,
-                 num_cpus_per_worker=1, limit=None):
+    def __init__(self, episodes: StrPath, out: StrPath, workers: int = 2,
+                 shards_per_worker: int = 2, checkpoint: Optional[StrPath] = None,
+                 model_factory: Optional[Callable[[], Any]] = None,
+                 env_factory: Optional[EnvFactory] = None, gt: Optional[StrPath] = None,
+                 reasoning: str = "none", uar: Optional[StrPath] = None,
+                 calibration: Optional[StrPath] = None, modes: Optional[str] = None,
+                 batch: int = 8, seed: int = 0, resume: bool = False,
+                 resolution: Resolution = 224, max_steps: Optional[int] = None,
+                 model_id: Any = None, max_restarts: int = 3, num_cpus_per_worker: int = 1,
+                 limit: Optional[int] = None) -> None:
         if workers < 1:
             raise ValueError("workers must be at least 1")
         self.episodes = os.fspath(episodes)
@@ -148,13 +156,13 @@ class Evaluation:
                                      runtime_env=_threads_env(num_cpus_per_worker))(_Worker)
         self.limit = limit
         self.plan = self._plan(workers * shards_per_worker, resume)
-        self.actors = {}
-        self._pending = {}
-        self._queue = []
-        self._restarts_of = {}
+        self.actors: dict[int, Any] = {}
+        self._pending: dict[Any, Tuple[int, Any]] = {}
+        self._queue: list[int] = []
+        self._restarts_of: dict[int, int] = {}
 
     # ---- the plan: shards and options, pinned for resumes ----
-    def _plan(self, n_shards, resume):
+    def _plan(self, n_shards: int, resume: bool) -> dict[str, Any]:
         ids = _episode_ids(self.episodes)
         if self.limit is not None:
             ids = ids[:self.limit]
@@ -169,7 +177,7 @@ class Evaluation:
         path = os.path.join(self.out, PLAN_FILE)
         if os.path.exists(path):
             with open(path, encoding="utf-8") as f:
-                old = json.load(f)
+                old: dict[str, Any] = json.load(f)
             if not resume:
                 raise _native.AdanavError(
                     f"{path}: {self.out} already holds a Ray evaluation; pass resume=True to "
@@ -195,26 +203,27 @@ class Evaluation:
         os.replace(tmp, path)
         return plan
 
-    def _shard_dir(self, k):
+    def _shard_dir(self, k: int) -> str:
         return os.path.join(self.out, "shards", f"{k:03d}")
 
     # ---- driving ----
-    def _new_actor(self):
+    def _new_actor(self) -> Any:
         return self._actor_cls.remote(self.spec)
 
-    def _submit(self, k, actor):
+    def _submit(self, k: int, actor: Any) -> None:
         self.actors[k] = actor
         self._pending[actor.run.remote(self._shard_dir(k))] = (k, actor)
 
-    def start(self):
+    def start(self) -> Evaluation:
         """Starts ``workers`` actors on the first shards; the rest queue."""
         self._queue = list(range(len(self.plan["shards"])))
         for _ in range(min(self.workers, len(self._queue))):
             self._submit(self._queue.pop(0), self._new_actor())
         return self
 
-    def wait(self, timeout_s=None):
-        """Runs every shard to the end, then merges and scores; returns the summary."""
+    def wait(self, timeout_s: Optional[float] = None) -> RayEvalSummary:
+        """Runs every shard to the end, then merges and scores; returns the summary
+        (:class:`~adanav.results.RayEvalSummary`)."""
         t0 = time.time()
         while self._pending:
             left = None if timeout_s is None else max(0.0, timeout_s - (time.time() - t0))
@@ -244,17 +253,17 @@ class Evaluation:
                 ray.kill(actor)
         return self.merge()
 
-    def abort(self):
+    def abort(self) -> None:
         """Kills the actors (the shards keep what they recorded; resume continues)."""
         for actor in list(self.actors.values()):
             ray.kill(actor)
         self.actors.clear()
         self._pending.clear()
 
-    def merge(self):
+    def merge(self) -> RayEvalSummary:
         """Merges the shards' records in episodes-file order into ``out/records.jsonl``
         (every episode exactly once, else an error naming it) and scores them."""
-        by_id = {}
+        by_id: dict[str, str] = {}
         for k, shard in enumerate(self.plan["shards"]):
             path = os.path.join(self._shard_dir(k), "records.jsonl")
             wanted = set(shard)
@@ -277,31 +286,32 @@ class Evaluation:
             for e in order:
                 f.write(by_id[e] + "\n")
         os.replace(tmp, path)
-        summary = {"episodes": len(order), "shards": len(self.plan["shards"]),
-                   "restarts": self.restarts, "metrics": None}
+        metrics = None
         if self.gt is not None:
-            summary["metrics"] = json.loads(
+            metrics = MetricsReport.from_json(
                 _native.score_records(self.episodes, self.gt, path, self.out))
-        return summary
+        return RayEvalSummary(episodes=len(order), shards=len(self.plan["shards"]),
+                              restarts=self.restarts, metrics=metrics)
 
 
 class _RolloutWorker:
     """One Ray actor of distributed training: its own model and envs, rebuilt once."""
 
-    def __init__(self, spec):
+    def __init__(self, spec: dict[str, Any]) -> None:
         from . import plugin
         self.spec = spec
-        self.model = None
+        self.model: Optional[plugin._ModelAdapter] = None
         if spec["model_factory"] is not None:
             self.model = plugin._ModelAdapter(spec["model_factory"]())
         self.env_factory = plugin._factory(spec["env_factory"])
 
-    def feature_dims(self):
+    def feature_dims(self) -> Tuple[int, int]:
         if self.model is None:
-            return tuple(_native.embedded_feature_dims(self.spec["checkpoint"]))
-        return tuple(self.model.feature_dims())
+            return _native.embedded_feature_dims(self.spec["checkpoint"])
+        return self.model.feature_dims()
 
-    def rollouts(self, uar_bytes, lam, jobs):
+    def rollouts(self, uar_bytes: bytes, lam: float,
+                 jobs: Sequence[Tuple[int, int]]) -> list[str]:
         s = self.spec
         w, h = s["resolution"]
         return _native.train_rollouts(s["episodes"], s["config_json"], uar_bytes, lam, jobs,
@@ -309,17 +319,22 @@ class _RolloutWorker:
                                       s["hfov_deg"], s["max_steps"])
 
 
-def train(episodes, out, workers=2, config=None, tau0=None, model_factory=None,
-          env_factory=None, checkpoint=None, resume=False, max_iterations_this_call=None,
-          resolution=224, hfov_deg=None, max_steps=None, max_restarts=3,
-          num_cpus_per_worker=1):
+def train(episodes: StrPath, out: StrPath, workers: int = 2,
+          config: Optional[Any] = None, tau0: Optional[float] = None,
+          model_factory: Optional[Callable[[], Any]] = None,
+          env_factory: Optional[EnvFactory] = None, checkpoint: Optional[StrPath] = None,
+          resume: bool = False, max_iterations_this_call: Optional[int] = None,
+          resolution: Resolution = 224, hfov_deg: Optional[float] = None,
+          max_steps: Optional[int] = None, max_restarts: int = 3,
+          num_cpus_per_worker: int = 1) -> RayTrainResult:
     """Heuristic-to-RL training of the UAR block (``adanav train``) with each iteration's
     group rollouts on Ray actors and the update on the driver. The embedded model, or
     ``model_factory()`` built in each actor; ``config`` and ``tau0`` as
     :func:`adanav.train`. The jobs of an iteration are split evenly over the actors; an
     actor that dies is replaced and its share rerun (rollouts are seeded, so the rerun
     gives the same ones). The trained block equals :func:`adanav.train`'s for the same
-    config and seed. Returns ``{"iterations_done", "logs"}``."""
+    config and seed. Returns a :class:`~adanav.results.RayTrainResult`
+    (``iterations_done``, ``logs``, ``restarts``: rollout actors replaced)."""
     from .plugin import _resolution
     if config is None:
         config = {}
@@ -331,26 +346,24 @@ def train(episodes, out, workers=2, config=None, tau0=None, model_factory=None,
         config.setdefault("prior", {})["tau0"] = float(tau0)
     if not ray.is_initialized():
         ray.init(num_cpus=max(workers, 1), include_dashboard=False)
-    spec = dict(episodes=os.fspath(episodes), config_json=json.dumps(config),
+    spec: dict[str, Any] = dict(episodes=os.fspath(episodes), config_json=json.dumps(config),
                 model_factory=model_factory, env_factory=env_factory,
                 checkpoint=None if checkpoint is None else os.fspath(checkpoint),
                 resolution=_resolution(resolution), hfov_deg=hfov_deg, max_steps=max_steps)
-    cls = ray.remote(num_cpus=num_cpus_per_worker,
+    cls: Any = ray.remote(num_cpus=num_cpus_per_worker,
                      runtime_env=_threads_env(num_cpus_per_worker))(_RolloutWorker)
-    actors = [cls.remote(spec) for _ in range(workers)]
+    actors: list[Any] = [cls.remote(spec) for _ in range(workers)]
     state = {"restarts": 0}
 
-    def rollout_fn(uar_bytes, lam, jobs):
+    def rollout_fn(uar_bytes: bytes, lam: float,
+                   jobs: list[Tuple[int, int]]) -> list[str]:
         weights = ray.put(uar_bytes)
         n = len(actors)
         bounds = [round(k * len(jobs) / n) for k in range(n + 1)]
         chunks = [jobs[bounds[k]:bounds[k + 1]] for k in range(n)]
-        results = [None] * n
+        results: list[list[str]] = [[] for _ in range(n)]
         pending = {actors[k].rollouts.remote(weights, lam, chunks[k]): k
                    for k in range(n) if chunks[k]}
-        for k in range(n):
-            if not chunks[k]:
-                results[k] = []
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             k = pending.pop(done[0])
@@ -372,12 +385,12 @@ def train(episodes, out, workers=2, config=None, tau0=None, model_factory=None,
     finally:
         for a in actors:
             ray.kill(a)
-    result = json.loads(text)
-    result["restarts"] = state["restarts"]
-    return result
+    t = TrainResult.from_json(text)
+    return RayTrainResult(iterations_done=t.iterations_done, logs=t.logs,
+                          restarts=state["restarts"])
 
 
-def _raw_lines(path):
+def _raw_lines(path: StrPath) -> list[str]:
     if not os.path.exists(path):
         return []
     with open(path, encoding="utf-8") as f:
@@ -392,16 +405,17 @@ def _raw_lines(path):
     return [ln for ln in lines if ln.strip()]
 
 
-def evaluate(episodes, out, workers=2, **kwargs):
-    """Runs :class:`Evaluation` to the end and returns its summary (``episodes``,
-    ``shards``, ``restarts``, ``metrics`` = metrics.json). Starts a local Ray when none is
-    running."""
+def evaluate(episodes: StrPath, out: StrPath, workers: int = 2,
+             **kwargs: Any) -> RayEvalSummary:
+    """Runs :class:`Evaluation` to the end and returns its summary, a
+    :class:`~adanav.results.RayEvalSummary` (``episodes``, ``shards``, ``restarts``,
+    ``metrics`` = metrics.json). Starts a local Ray when none is running."""
     if not ray.is_initialized():
         ray.init(num_cpus=max(workers, 1), include_dashboard=False)
     return Evaluation(episodes, out, workers=workers, **kwargs).start().wait()
 
 
-def main(argv=None):
+def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(prog="python -m adanav.ray",
                                 description="adanav eval --model embedded, sharded over Ray actors")
     p.add_argument("--episodes", required=True)
@@ -430,11 +444,12 @@ def main(argv=None):
                  checkpoint=a.checkpoint, gt=a.gt, reasoning=a.reasoning, uar=a.uar,
                  calibration=a.calibration, modes=a.modes, batch=a.batch, seed=a.seed,
                  resume=a.resume, limit=a.limit)
-    s["wall_s"] = time.time() - t0
-    agg = (s.get("metrics") or {}).get("aggregate") or {}
-    line = ", ".join(f"{k} {v['mean']:.3f}" for k, v in agg.items() if isinstance(v, dict))
-    print(f"{s['episodes']} episodes in {s['shards']} shards, {s['restarts']} actor restarts, "
-          f"{s['wall_s']:.1f} s" + (f"\n{line}" if line else ""))
+    wall_s = time.time() - t0
+    line = ""
+    if s.metrics is not None:
+        line = ", ".join(f"{k} {m.mean:.3f}" for k, m in s.metrics.aggregate.means().items())
+    print(f"{s.episodes} episodes in {s.shards} shards, {s.restarts} actor restarts, "
+          f"{wall_s:.1f} s" + (f"\n{line}" if line else ""))
     return 0
 
 

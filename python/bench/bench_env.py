@@ -95,7 +95,7 @@ def ray_eval(episodes, limit, batch, repeats):
                 s = adanav_ray.evaluate(episodes, os.path.join(d, f"ray{w}-{rep}"), workers=w,
                                         shards_per_worker=2, batch=batch, limit=limit)
                 times[f"ray_{w}_workers_s"].append(time.perf_counter() - t0)
-                assert s["episodes"] == limit
+                assert s.episodes == limit
     finally:
         ray.shutdown()
         shutil.rmtree(d, ignore_errors=True)

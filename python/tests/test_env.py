@@ -120,17 +120,18 @@ def test_end_metrics_equal_adanav_scoring(data, val, tmp_path):
     episodes, gt = val
     trajectories, metrics = episode_trajectories(data, range(8))
     report = adanav.metrics.score(episodes, gt, trajectories)
-    by_id = {e["episode_id"]: e for e in report["per_episode"]}
+    assert isinstance(report, adanav.MetricsReport)
+    by_id = report.by_episode()
     assert set(metrics) <= set(by_id)
     for eid, m in metrics.items():
         for k, v in m.items():
-            assert by_id[eid][k] == pytest.approx(v, rel=1e-12, abs=1e-12), (eid, k)
+            assert getattr(by_id[eid], k) == pytest.approx(v, rel=1e-12, abs=1e-12), (eid, k)
     # The trajectories file route and `adanav score` itself give the same numbers.
     import json
     path = tmp_path / "traj.json"
     path.write_text(json.dumps(trajectories))
     from_file = adanav.metrics.score_files(episodes, gt, path, missing="reset")
-    assert from_file["aggregate"] == report["aggregate"]
+    assert from_file.aggregate == report.aggregate
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     exe = next((p for p in (os.path.join(root, "target", "release", "adanav"),
                             os.path.join(root, "target", "debug", "adanav"))
@@ -140,17 +141,18 @@ def test_end_metrics_equal_adanav_scoring(data, val, tmp_path):
     subprocess.run([exe, "score", "--episodes", episodes, "--gt", gt, "--trajectories",
                     str(path), "--out", str(tmp_path / "cli")], check=True,
                    capture_output=True)
-    cli = json.loads((tmp_path / "cli" / "metrics.json").read_text())
-    assert cli["aggregate"] == from_file["aggregate"]
+    cli = adanav.MetricsReport.from_json((tmp_path / "cli" / "metrics.json").read_text())
+    assert cli.aggregate == from_file.aggregate
 
 
 def test_episode_metrics_over_arrays():
     gt = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]]
     positions = gt + [gt[-1]]
     m = adanav.metrics.episode_metrics(positions, True, gt, [[2.0, 0.0, 0.0]])
-    assert (m["success"], m["spl"], m["ndtw"], m["steps_taken"]) == (1.0, 1.0, 1.0, 3.0)
+    assert isinstance(m, adanav.results.EpisodeMetrics)
+    assert (m.success, m.spl, m.ndtw, m.steps_taken) == (1.0, 1.0, 1.0, 3.0)
     m = adanav.metrics.episode_metrics(positions[:2], False, gt, [[2.0, 0.0, 0.0]])
-    assert m["success"] == 0.0 and m["distance_to_goal"] == pytest.approx(1.0)
+    assert m.success == 0.0 and m.distance_to_goal == pytest.approx(1.0)
     with pytest.raises(ValueError, match="shape"):
         adanav.metrics.episode_metrics([[0, 0]], False, gt, gt)
     with pytest.raises(adanav.AdanavError, match="dtw"):
@@ -166,7 +168,7 @@ def test_score_arrays_form(val):
     a = adanav.metrics.score(episodes, gt, {eid: (np.array([start, start]), np.array([0, 1]))})
     b = adanav.metrics.score(episodes, gt, {eid: [
         {"position": start, "stop": False}, {"position": start, "stop": True}]})
-    assert a["aggregate"] == b["aggregate"]
+    assert a.aggregate == b.aggregate
 
 
 def test_vector_env(data):

@@ -56,7 +56,7 @@ def test_toy_model_on_the_simulator(val, tmp_path):
     episodes, gt = val
     model = Recording()
     s = adanav.evaluate(model, episodes, tmp_path, reasoning="every-2", resolution=48, batch=2)
-    assert s["ran"] == 8 and s["skipped"] == 0
+    assert s.ran == 8 and s.skipped == 0
     rs = records(tmp_path)
     assert sorted(r["episode_id"] for r in rs) == sorted(
         adanav.Simulator(episodes, 8, 8).episode_ids())
@@ -79,11 +79,11 @@ def test_toy_model_on_the_simulator(val, tmp_path):
 def test_resume_and_run_identity(val, tmp_path):
     episodes, _ = val
     a = adanav.evaluate(ToyModel(), episodes, tmp_path, limit=3, resolution=32)
-    assert a["ran"] == 3
+    assert a.ran == 3
     with pytest.raises(adanav.AdanavError, match="resume"):
         adanav.evaluate(ToyModel(), episodes, tmp_path, resolution=32)
     b = adanav.evaluate(ToyModel(), episodes, tmp_path, resume=True, resolution=32)
-    assert (b["ran"], b["skipped"]) == (5, 3)
+    assert (b.ran, b.skipped) == (5, 3)
     with pytest.raises(adanav.AdanavError, match="model"):
         adanav.evaluate(ToyModel(), episodes, tmp_path, resume=True, resolution=32,
                         model_id={"another": "model"})
@@ -101,7 +101,8 @@ def test_a_python_env_equals_the_native_one(data, val, tmp_path):
     env = gymnasium.make("adanav/VLNCE-v0", data=data, split="val_unseen", resolution=40)
     py = adanav.evaluate(ToyModel(), episodes, tmp_path / "python", reasoning="every-3",
                          resolution=40, limit=4, env_factory=gym_env_factory(env))
-    assert native["metrics"]["aggregate"] == py["metrics"]["aggregate"]
+    assert native.metrics is not None and py.metrics is not None
+    assert native.metrics.aggregate == py.metrics.aggregate
     assert no_timings(records(tmp_path / "native")) == no_timings(records(tmp_path / "python"))
 
 
@@ -110,7 +111,7 @@ def test_a_numpy_env(val, tmp_path):
     s = adanav.evaluate(ToyModel(), episodes, tmp_path, env_factory=ToyEnv, limit=3,
                         reasoning="always")
     rs = records(tmp_path)
-    assert s["ran"] == 3 and len(rs) == 3
+    assert s.ran == 3 and len(rs) == 3
     for r in rs:
         # ToyEnv's distances reach the records; every decision reasoned.
         assert all("distance_to_goal" in st for st in r["steps"])
@@ -177,15 +178,15 @@ def test_train_then_evaluate_with_the_trained_block(val, train_split, tmp_path):
     cfg = {"iterations": 2, "episodes_per_iteration": 2, "group_size": 2, "checkpoint_every": 1}
     run = tmp_path / "train"
     t = adanav.train(ToyModel(), train_split, run, config=cfg, tau0=0.6, resolution=32)
-    assert t["iterations_done"] == 2 and len(t["logs"]) == 2
+    assert t.iterations_done == 2 and len(t.logs) == 2
     assert os.path.exists(run / "checkpoint.json")
     # The same seed trains the same block.
     again = adanav.train(ToyModel(), train_split, tmp_path / "again", config=cfg, tau0=0.6,
                          resolution=32)
-    assert [l["pg_loss"] for l in again["logs"]] == [l["pg_loss"] for l in t["logs"]]
+    assert [l.pg_loss for l in again.logs] == [l.pg_loss for l in t.logs]
     s = adanav.evaluate(ToyModel(), episodes, tmp_path / "eval", reasoning="adanav", uar=run,
                         resolution=32, limit=3)
-    assert s["ran"] == 3
+    assert s.ran == 3
     # The step-by-step trigger runs the trained block on given features.
     trig = adanav.Trigger("adanav", uar=run)
     obs_dim, instr_dim = trig.feature_dims
@@ -204,7 +205,7 @@ def test_embedded_eval_with_the_oracles_texts_is_marked(val, tmp_path):
     out = tmp_path / "oracle"
     s = adanav.evaluate_embedded(episodes, out, reasoning="every-2", limit=2, batch=2,
                                  reasoning_text="oracle:0.5")
-    assert s["ran"] == 2
+    assert s.ran == 2
     run = json.loads((out / "run.json").read_text())
     assert run["model"]["reasoning_text"] == "oracle:0.5"
     with pytest.raises(ValueError, match="oracle:Q"):

@@ -2,6 +2,7 @@
 ``adanav eval``; a worker killed mid-run loses nothing and duplicates nothing; an
 interrupted run resumes."""
 
+import dataclasses
 import json
 import os
 import time
@@ -42,13 +43,17 @@ def same(records, reference):
 def test_two_workers_equal_one_process(cluster, val, reference, tmp_path):
     episodes, _ = val
     s = adanav_ray.evaluate(episodes, tmp_path, workers=2, shards_per_worker=2, batch=4, seed=3)
-    assert (s["episodes"], s["shards"], s["restarts"]) == (8, 4, 0)
+    assert isinstance(s, adanav.results.RayEvalSummary)
+    assert (s.episodes, s.shards, s.restarts) == (8, 4, 0)
     rs = adanav_ray.read_records(tmp_path / "records.jsonl")
     ids = adanav.Simulator(episodes, 8, 8).episode_ids()
     assert [r["episode_id"] for r in rs] == ids  # file order, each once
     assert same(rs, reference[0])
-    single = json.loads((reference[1] / "metrics.json").read_text())
-    assert s["metrics"]["aggregate"] == single["aggregate"]
+    single = adanav.MetricsReport.from_json((reference[1] / "metrics.json").read_text())
+    assert isinstance(s.metrics, adanav.MetricsReport)
+    assert s.metrics.aggregate == single.aggregate
+    # The summary's metrics are the metrics.json the merge wrote.
+    assert s.metrics == adanav.MetricsReport.from_json((tmp_path / "metrics.json").read_text())
 
 
 def first_record(path, timeout=60.0):
@@ -69,7 +74,7 @@ def test_a_killed_worker_loses_and_duplicates_nothing(cluster, val, reference, t
     before = first_record(shard0)
     ray.kill(ev.actors[0])
     s = ev.wait(timeout_s=300)
-    assert s["restarts"] >= 1, "the shard had finished before the kill"
+    assert s.restarts >= 1, "the shard had finished before the kill"
     assert 1 <= before < 4
     rs = adanav_ray.read_records(tmp_path / "records.jsonl")
     assert sorted(r["episode_id"] for r in rs) == sorted(
@@ -90,7 +95,7 @@ def test_an_interrupted_run_resumes(cluster, val, reference, tmp_path):
                               seed=4, resume=True)
     s = adanav_ray.evaluate(episodes, tmp_path, workers=2, shards_per_worker=1, batch=1,
                             seed=3, resume=True)
-    assert s["episodes"] == 8
+    assert s.episodes == 8
     assert same(adanav_ray.read_records(tmp_path / "records.jsonl"), reference[0])
 
 
@@ -101,7 +106,7 @@ def test_a_python_model_on_actors(cluster, val, tmp_path):
     s = adanav_ray.evaluate(episodes, tmp_path / "ray", workers=2, model_factory=ToyModel,
                             reasoning="every-2", resolution=32, seed=5, batch=1,
                             model_id={"python_model": "adanav.examples.toy.ToyModel"})
-    assert s["episodes"] == 8
+    assert s.episodes == 8
     ref = adanav_ray.read_records(single / "records.jsonl")
     assert same(adanav_ray.read_records(tmp_path / "ray" / "records.jsonl"), ref)
 
@@ -112,9 +117,10 @@ def test_training_rollouts_on_actors_equal_one_process(cluster, train_split, tmp
                           resolution=32)
     dist = adanav_ray.train(train_split, tmp_path / "ray", workers=2, config=cfg, tau0=0.6,
                             model_factory=ToyModel, resolution=32)
-    assert dist["iterations_done"] == 2
-    strip = lambda logs: [{k: v for k, v in l.items() if k != "wall_ms"} for l in logs]  # noqa
-    assert strip(dist["logs"]) == strip(single["logs"])
+    assert isinstance(dist, adanav.results.RayTrainResult)
+    assert dist.iterations_done == 2 and dist.restarts == 0
+    strip = lambda logs: [dataclasses.replace(l, wall_ms=0.0) for l in logs]  # noqa
+    assert strip(dist.logs) == strip(single.logs)
     meta = json.loads((tmp_path / "single" / "checkpoint.json").read_text())
     uar = meta["uar_file"]
     assert (tmp_path / "ray" / uar).read_bytes() == (tmp_path / "single" / uar).read_bytes()
@@ -145,5 +151,5 @@ def test_a_dead_training_worker_is_replaced(cluster, train_split, tmp_path):
     factory = functools.partial(DiesOnce, str(tmp_path / "died"))
     dist = adanav_ray.train(train_split, tmp_path / "ray", workers=2, config=cfg, tau0=0.6,
                             model_factory=factory, resolution=32)
-    assert dist["restarts"] == 1
-    assert [l["pg_loss"] for l in dist["logs"]] == [l["pg_loss"] for l in single["logs"]]
+    assert dist.restarts == 1
+    assert [l.pg_loss for l in dist.logs] == [l.pg_loss for l in single.logs]

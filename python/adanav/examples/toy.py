@@ -11,31 +11,33 @@ from __future__ import annotations
 
 import argparse
 import math
+from typing import Any, Optional, Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 
 VOCAB = ["stop", "move", "forward", "turn", "left", "right", "25", "cm", "15", "degree"]
 TEXTS = ["move forward 25 cm", "turn left 15 degree", "turn right 15 degree", "stop"]
 _ID = {w: i for i, w in enumerate(VOCAB)}
 
 
-def _lse(x):
+def _lse(x: NDArray[np.float64]) -> float:
     m = np.max(x)
-    return m + np.log(np.sum(np.exp(x - m)))
+    return float(m + np.log(np.sum(np.exp(x - m))))
 
 
 class ToyModel:
     """A numpy model in adanav's plugin protocol (see adanav.plugin)."""
 
-    def __init__(self, stop_after=12.0):
+    def __init__(self, stop_after: float = 12.0) -> None:
         self.stop_after = stop_after
-        self.ctx = {}
+        self.ctx: dict[int, dict[str, Any]] = {}
 
-    def begin(self, slot, episode_id, instruction, seed):
+    def begin(self, slot: int, episode_id: str, instruction: str, seed: int) -> None:
         self.ctx[slot] = {"rng": np.random.default_rng(seed), "decisions": 0, "reasoned": 0,
                           "texts": []}
 
-    def act(self, slot, obs):
+    def act(self, slot: int, obs: dict[str, Any]) -> dict[str, Any]:
         c = self.ctx[slot]
         rgb = np.asarray(obs["rgb"], dtype=np.float32)
         half = rgb.shape[1] // 2
@@ -65,7 +67,7 @@ class ToyModel:
             rows.append(row)
         return {"text": text, "logits": np.stack(rows)}
 
-    def reason(self, slot, mode):
+    def reason(self, slot: int, mode: str) -> str:
         c = self.ctx[slot]
         c["reasoned"] += 1
         c["re_act"] = True
@@ -73,7 +75,7 @@ class ToyModel:
         c["texts"].append(text)
         return text
 
-    def insert_reasoning(self, slot, mode, text):
+    def insert_reasoning(self, slot: int, mode: str, text: str) -> int:
         """A text written by someone else (the oracle) enters the context as its own would."""
         c = self.ctx[slot]
         c["reasoned"] += 1
@@ -81,7 +83,7 @@ class ToyModel:
         c["texts"].append(text)
         return len(text.split())
 
-    def end(self, slot):
+    def end(self, slot: int) -> None:
         self.ctx.pop(slot, None)
 
 
@@ -92,13 +94,13 @@ class ToyEnv:
 
     FORWARD, TURN = 0.25, math.radians(15.0)
 
-    def __init__(self, episode, size=32, max_steps=500):
+    def __init__(self, episode: dict[str, Any], size: int = 32, max_steps: int = 500) -> None:
         self.start = np.asarray(episode["start_position"], dtype=np.float64)
         self.goal = np.asarray(episode["goals"][0]["position"], dtype=np.float64)
         self.instruction = episode["instruction"]["instruction_text"]
         self.size, self.max_steps = size, max_steps
 
-    def _obs(self):
+    def _obs(self) -> dict[str, Any]:
         d = self.goal - self.pos
         bearing = math.atan2(-d[0], -d[2]) - self.heading  # 0 straight ahead, + to the left
         bearing = (bearing + math.pi) % (2 * math.pi) - math.pi
@@ -110,11 +112,11 @@ class ToyEnv:
                 "distance_to_goal": float(np.linalg.norm(d[[0, 2]])),
                 "position": self.pos.copy(), "heading": self.heading}
 
-    def reset(self):
+    def reset(self) -> dict[str, Any]:
         self.pos, self.heading, self.steps = self.start.copy(), 0.0, 0
         return self._obs()
 
-    def step(self, action):
+    def step(self, action: int) -> tuple[dict[str, Any], bool]:
         self.steps += 1
         if action == 1:
             self.pos += self.FORWARD * np.array([-math.sin(self.heading), 0.0,
@@ -126,7 +128,7 @@ class ToyEnv:
         return self._obs(), action == 0 or self.steps >= self.max_steps
 
 
-def main(argv=None):
+def main(argv: Optional[Sequence[str]] = None) -> None:
     import adanav
     p = argparse.ArgumentParser(prog="python -m adanav.examples.toy")
     p.add_argument("--data", default="data/default")
@@ -138,10 +140,11 @@ def main(argv=None):
     episodes = f"{a.data}/r2r/{a.split}/{a.split}.json.gz"
     s = adanav.evaluate(ToyModel(), episodes, f"{a.out}/sim", reasoning=a.reasoning,
                         limit=a.limit, resolution=64)
-    print("on the simulator:", s["metrics"]["aggregate"]["success"]["mean"], "SR")
+    if s.metrics is not None:
+        print("on the simulator:", s.metrics.aggregate.success.mean, "SR")
     s = adanav.evaluate(ToyModel(), episodes, f"{a.out}/toy-env", reasoning=a.reasoning,
                         limit=a.limit, env_factory=ToyEnv)
-    print("on ToyEnv:", s["ran"], "episodes")
+    print("on ToyEnv:", s.ran, "episodes")
 
 
 if __name__ == "__main__":
