@@ -5,10 +5,10 @@
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
-use adanav_model::embedded::EmbeddedModel;
-use adanav_model::eval_run::{run_eval, run_eval_in, AgentSpec, EvalOptions, StepThroughput};
-use adanav_model::oracle_reasoning::{OracleEnvSource, OracleReasoner, ReasoningText};
 use adanav_model::parse::ParserConfig;
+use adanav_run::eval_run::{run_eval, run_eval_in, AgentSpec, EvalOptions, StepThroughput};
+use adanav_run::oracle_reasoning::{OracleEnvSource, OracleReasoner, ReasoningText};
+use adanav_vla::EmbeddedModel;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
@@ -75,7 +75,7 @@ fn default_checkpoint() -> PyResult<PathBuf> {
 pub(crate) fn load(checkpoint: Option<PathBuf>) -> PyResult<EmbeddedModel> {
     // As the CLI's main does: candle's kernels on one thread, parallelism from whole slots
     // (`ADANAV_SLOT_THREADS`), which is faster on few cores (see the function).
-    adanav_model::embedded::configure_inference_threads();
+    adanav_vla::configure_inference_threads();
     let dir = match checkpoint {
         Some(p) => p,
         None => default_checkpoint()?,
@@ -112,9 +112,9 @@ fn evaluate_embedded(
         .map_err(|e| PyValueError::new_err(format!("reasoning_text: {e}")))?;
     let mut model = load(checkpoint)?;
     // The CLI's default pairing: the summary mode and instruction-span decoding.
-    model.set_generation(adanav_model::embedded::GenerationConfig {
+    model.set_generation(adanav_vla::GenerationConfig {
         instruction_spans,
-        ..adanav_model::embedded::GenerationConfig::default()
+        ..adanav_vla::GenerationConfig::default()
     });
     let modes = modes.unwrap_or("summary");
     let (reasoning, policy, modes) = crate::policy::resolve(
@@ -140,7 +140,7 @@ fn evaluate_embedded(
         resume,
         model_id: model.identity().map_err(err)?,
     };
-    let progress = |p: &adanav_model::eval_run::EvalProgress| eprintln!("{p}");
+    let progress = |p: &adanav_run::eval_run::EvalProgress| eprintln!("{p}");
     let summary = match text {
         ReasoningText::Model => py.allow_threads(|| run_eval(&mut model, &opts, progress)),
         ReasoningText::Oracle { corrupt } => {
@@ -155,7 +155,7 @@ fn evaluate_embedded(
         }
     }
     .map_err(err)?;
-    let records = adanav_model::eval_run::read_records(&out.join("records.jsonl")).map_err(err)?;
+    let records = adanav_run::eval_run::read_records(&out.join("records.jsonl")).map_err(err)?;
     let mut t = StepThroughput::from_records(&records, summary.wall_s);
     t.slot_occupancy = Some(summary.slot_occupancy);
     let metrics = match &summary.report {

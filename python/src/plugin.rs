@@ -17,14 +17,14 @@ use adanav::{
     EpisodeStart, FeatureDims, HistoryConfig, ModeSet, NavEnv, NavModel, PriorConfig, ReasonOutput,
     ReasonRequest, TokenDistributions, TrainConfig, TrainOptions, TriggerState, UarBlock, UarInput,
 };
-use adanav_model::eval_run::{run_eval_in, AgentSpec, EvalOptions, EvalSummary};
 use adanav_model::features::{instr_features, obs_features};
-use adanav_model::oracle_reasoning::{
+use adanav_model::parse::{parse_action, ParserConfig};
+use adanav_model::sim_env::{SimEnv, SimEnvConfig, SimEnvSource};
+use adanav_run::eval_run::{run_eval_in, AgentSpec, EvalOptions, EvalSummary};
+use adanav_run::oracle_reasoning::{
     OracleAt, OracleEnv, OracleEnvSource, OracleObs, OracleSlots, ReasoningText,
     REASONING_TEXT_FILE,
 };
-use adanav_model::parse::{parse_action, ParserConfig};
-use adanav_model::sim_env::{SimEnv, SimEnvConfig, SimEnvSource};
 use adanav_sim::{Action, Episode, Pose};
 use numpy::{PyReadonlyArray3, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
@@ -757,7 +757,7 @@ fn evaluate_plugin(
         resume,
         model_id: text.mark_model_id(model_id),
     };
-    let progress = |p: &adanav_model::eval_run::EvalProgress| eprintln!("{p}");
+    let progress = |p: &adanav_run::eval_run::EvalProgress| eprintln!("{p}");
     if let ReasoningText::Oracle { corrupt } = text {
         let mut oracle = PyOracleModel {
             inner: model,
@@ -929,7 +929,7 @@ impl Trigger {
         let modes = ModeSet::from_kind(&kind).map_err(err)?;
         // As run_eval builds it.
         let (trigger, uar, prior) =
-            adanav_model::eval_run::build_trigger(r, policy.as_ref()).map_err(err)?;
+            adanav_run::eval_run::build_trigger(r, policy.as_ref()).map_err(err)?;
         // The history features the block was trained with.
         let history_cfg = policy
             .as_ref()

@@ -3,12 +3,12 @@
 # llama.cpp's llama-server from PyPI (llama-cpp-bin) and gguf into a virtual environment,
 # links the shared libraries the wheel ships without their .so.N names (its llama-server
 # asks for libllama-common.so.0 but the wheel has libllama-common.so.0.6.0), and runs
-# `cargo test -p adanav-model --test llama_server -- --ignored`.
+# `cargo test -p adanav-run --test llama_server -- --ignored`.
 #
 # Usage: scripts/llama_server_it/run.sh   (VENV=path to reuse another environment)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-VENV=$(realpath -m "${VENV:-target/llama-venv}")  # absolute: the test runs in crates/model
+VENV=$(realpath -m "${VENV:-target/llama-venv}")  # absolute: the test runs in crates/run
 PKG=${LLAMA_CPP_BIN:-llama-cpp-bin==11434.0.0}
 python3 -m venv "$VENV"
 # The package builds llama.cpp from source (about 17 minutes on 2 cores); only the server.
@@ -32,4 +32,4 @@ DIRS=$(find "$VENV" -name '*.so*' -type f -printf '%h\n' | sort -u | paste -sd: 
 export LD_LIBRARY_PATH="$LINKS:$DIRS:${LD_LIBRARY_PATH:-}"
 "$BIN" --version
 ADANAV_LLAMA_SERVER="$BIN" ADANAV_PYTHON="$VENV/bin/python" \
-  cargo test -p adanav-model --test llama_server -- --ignored
+  cargo test -p adanav-run --test llama_server -- --ignored

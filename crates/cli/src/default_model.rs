@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 
-use adanav_model::embedded::EmbeddedModel;
+use adanav_vla::EmbeddedModel;
 
 pub use crate::pairing::{DEFAULT_CHECKPOINT, VLA_BASE_CHECKPOINT};
 

@@ -3,7 +3,7 @@
 
 use adanav::ModeSetKind;
 use adanav_eval::ReasoningMode;
-use adanav_model::oracle_reasoning::ReasoningText;
+use adanav_run::oracle_reasoning::ReasoningText;
 use clap::ValueEnum;
 
 /// Enabled reasoning modes.

@@ -112,7 +112,7 @@ fn main() -> ExitCode {
             | Command::BenchModel(_)
             | Command::BenchServe(_)
     ) {
-        adanav_model::embedded::configure_inference_threads();
+        adanav_vla::configure_inference_threads();
     }
     let result = match command {
         Command::Generate(a) => cmd::generate::run(a),

@@ -71,7 +71,7 @@ pub struct ModelChoice {
     pub modes: Option<crate::flags::ModesArg>,
     /// Decode the clause a reasoning text names after "now :" as a verbatim span of the
     /// instruction, chosen by the model (embedded model only; see
-    /// adanav_model::embedded::span; on in the default pairing).
+    /// adanav_vla::span; on in the default pairing).
     #[arg(long, conflicts_with = "no_instruction_spans")]
     pub instruction_spans: bool,
     /// Free decoding of reasoning texts even where the pairing uses instruction spans.

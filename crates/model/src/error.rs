@@ -5,7 +5,6 @@ use std::path::PathBuf;
 
 /// Errors of the model backends.
 #[derive(Debug, thiserror::Error)]
-#[non_exhaustive]
 pub enum ModelError {
     /// The server rejected the request (HTTP 4xx); not retried.
     #[error("{url}: HTTP {status}: {message}{hint}")]

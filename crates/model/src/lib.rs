@@ -1,25 +1,24 @@
-//! # adanav-model: base navigation models for AdaNav
+//! # adanav-model: the model backends of AdaNav
 //!
+//! What every base model shares, and the OpenAI-compatible backend:
 //! - [`openai`]: any OpenAI-compatible server (vLLM, SGLang, llama.cpp, Ollama) as an
 //!   [`adanav::NavModel`], with NaVILA-style prompts, top-k log-probability entropy over the
 //!   action phrase, retries, concurrency and throughput counters;
 //! - [`parse`]: NaVILA and NaVid action-text parsers;
 //! - [`features`]: the light local encoder of the UAR inputs o_t and I;
-//! - [`sim_env`]: the simulator as an [`adanav::NavEnv`] / [`adanav::EnvSource`];
-//! - [`budget`]: a scoring trigger's threshold at a calls budget (operating points);
-//! - [`eval_run`]: the evaluation run behind `adanav eval` (records.jsonl, resume, scoring);
-//! - [`oracle_reasoning`]: the diagnostic that reasons with the oracle's texts instead of
-//!   the model's own (the ceiling of what reasoning can carry).
+//! - [`sim_env`]: the observation every backend reads ([`RgbFrame`]) and the simulator as an
+//!   [`adanav::NavEnv`] / [`adanav::EnvSource`];
+//! - [`digest`]: content digests for run identities;
+//! - [`error`]: the backends' error type.
+//!
+//! The embedded VLA is the crate `adanav-vla`; the evaluation runner that drives any
+//! backend (records, resume, scoring) is `adanav-run`.
 #![deny(missing_docs)]
 
-pub mod budget;
 pub mod digest;
-pub mod embedded;
 pub mod error;
-pub mod eval_run;
 pub mod features;
 pub mod openai;
-pub mod oracle_reasoning;
 pub mod parse;
 pub mod sim_env;
 

@@ -12,8 +12,8 @@ use adanav::{
     ActOutput, ActRequest, CoreError, EpisodeStart, FeatureDims, NavModel, ReasonOutput,
     ReasonRequest,
 };
-use adanav_model::eval_run::Reasoning;
 use adanav_model::RgbFrame;
+use adanav_run::eval_run::Reasoning;
 use adanav_serve::frame::{encode_jpeg, encode_png};
 use adanav_serve::protocol::{CreateSession, ErrorBody, SessionSettings, StepReply};
 use adanav_serve::ServeError;
@@ -362,7 +362,7 @@ fn fuzzed_requests_never_crash_the_server_or_get_a_5xx() {
 /// The embedded model, failing every call of the slots whose instruction says "fail" (as a
 /// VLM server that is down for one session's requests would), and slowing calls by `delay`.
 struct Flaky {
-    inner: adanav_model::embedded::EmbeddedModel,
+    inner: adanav_vla::EmbeddedModel,
     failing: Vec<Option<String>>,
     delay: Duration,
 }

@@ -1,7 +1,7 @@
 //! `adanav bench-gemm`: what the machine can do in f32 matrix products at the embedded
 //! model's shapes, the yardstick for the agent loop's FLOP rate (`adanav bench-model`
 //! reports the FLOPs of every call). Two kernels: the engine's own
-//! ([`adanav_model::embedded::gemm::matmul`], which the agent loop runs) and candle's
+//! ([`adanav_vla::gemm::matmul`], which the agent loop runs) and candle's
 //! (the `gemm` crate, which pretraining runs), each on one core and on every core at once
 //! (one independent product per thread, the way slot threads use the cores). A large
 //! square product gives the practical peak the shapes are compared with.
@@ -75,7 +75,7 @@ fn measure(what: &str, m: usize, k: usize, n: usize, args: &Args, threads: usize
     let flops = 2.0 * (m * k * n) as f64;
     let engine = || {
         let mut out = vec![0f32; m * n];
-        adanav_model::embedded::gemm::matmul(&x, m, k, &wt, n, &mut out);
+        adanav_vla::gemm::matmul(&x, m, k, &wt, n, &mut out);
         std::hint::black_box(&out);
     };
     let dev = candle_core::Device::Cpu;
@@ -107,7 +107,7 @@ pub fn peak_gflops(seconds: f64) -> f64 {
     let (x, wt) = (data(n * n, 1), data(n * n, 2));
     rate(1, seconds, 2.0 * (n * n * n) as f64, &|| {
         let mut out = vec![0f32; n * n];
-        adanav_model::embedded::gemm::matmul(&x, n, n, &wt, n, &mut out);
+        adanav_vla::gemm::matmul(&x, n, n, &wt, n, &mut out);
         std::hint::black_box(&out);
     })
 }
@@ -122,7 +122,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
     // candle's products stay on one thread each, as at inference.
-    adanav_model::embedded::configure_inference_threads();
+    adanav_vla::configure_inference_threads();
     // d = 96 with 3 heads and a 4x MLP, the committed checkpoints' shapes: a 41-row prompt
     // suffix (an action call's rows after its cached prefix), 8 slots' suffixes batched,
     // and a decoding step of 8 slots.

@@ -22,19 +22,19 @@ use std::path::PathBuf;
 use anyhow::Context;
 use serde::Serialize;
 
-use adanav::ModeSetKind;
-use adanav_model::embedded::{CallStats, EmbeddedModel, GenerationConfig};
-use adanav_model::eval_run::{
+use adanav_model::ParserConfig;
+use adanav_run::eval_run::{
     read_records, run_eval, AgentSpec, EvalOptions, Reasoning, StepThroughput,
 };
-use adanav_model::ParserConfig;
+use adanav_vla::{CallStats, EmbeddedModel, GenerationConfig};
 
 /// Arguments of `adanav bench-model`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Embedded-model checkpoint directory.
-    #[arg(long, default_value = super::eval::DEFAULT_CHECKPOINT)]
-    pub checkpoint: PathBuf,
+    /// The checkpoint, modes and decoding measured (default: the default pairing, as
+    /// `adanav eval` runs it).
+    #[command(flatten)]
+    pub model: crate::pairing::ModelChoice,
     /// Episodes file (default: the default dataset's val_unseen).
     #[arg(long, default_value = "data/default/r2r/val_unseen/val_unseen.json.gz")]
     pub episodes: PathBuf,
@@ -49,9 +49,6 @@ pub struct Args {
     /// Write the results as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
-    /// Decode reasoning clauses as instruction spans (as `adanav eval --instruction-spans`).
-    #[arg(long)]
-    pub instruction_spans: bool,
     /// Rounds of the three measurements, run in turns; the medians are the result.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
     pub repeats: u32,
@@ -161,10 +158,10 @@ fn summarise(m: &Measurement, rows: &[&Row], peak_gflops: f64) -> Summary {
     let per_call = |f: &dyn Fn(&CallStats) -> Option<f64>| {
         Spread::of(&rows.iter().filter_map(|r| f(&r.calls)).collect::<Vec<_>>())
     };
-    let act = |f: fn(&adanav_model::embedded::CallTotals) -> f64| {
+    let act = |f: fn(&adanav_vla::CallTotals) -> f64| {
         per_call(&move |c: &CallStats| (c.act.calls > 0).then(|| f(&c.act)))
     };
-    let reason = |f: fn(&adanav_model::embedded::CallTotals) -> f64| {
+    let reason = |f: fn(&adanav_vla::CallTotals) -> f64| {
         per_call(&move |c: &CallStats| (c.reason.calls > 0).then(|| f(&c.reason)))
     };
     Summary {
@@ -193,7 +190,7 @@ fn summarise(m: &Measurement, rows: &[&Row], peak_gflops: f64) -> Summary {
 }
 
 /// The FLOP rate inside calls as a share of `peak` GFLOP/s.
-fn peak_share(c: &adanav_model::embedded::CallTotals, peak: f64) -> f64 {
+fn peak_share(c: &adanav_vla::CallTotals, peak: f64) -> f64 {
     c.flops as f64 / c.wall_s.max(1e-12) / 1e9 / peak
 }
 
@@ -211,11 +208,11 @@ struct Row {
 
 /// Run the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mut model = crate::default_model::load(&args.checkpoint)?;
+    let mut model = crate::default_model::load(&args.model.checkpoint())?;
     let peak = super::bench_gemm::peak_gflops(0.5);
     println!("one core's f32 peak (384-cube product, engine kernel): {peak:.1} GFLOP/s");
     model.set_generation(GenerationConfig {
-        instruction_spans: args.instruction_spans,
+        instruction_spans: args.model.instruction_spans(),
         ..GenerationConfig::default()
     });
     let m = |what, batch, reasoning, name| Measurement {
@@ -307,7 +304,7 @@ fn measure(
         out: tmp.path().to_path_buf(),
         agent: AgentSpec {
             reasoning,
-            modes: ModeSetKind::All,
+            modes: args.model.modes(true),
             seed: 0,
             parse_fallback: ParserConfig::default().fallback.action(),
             sim: model.sim_config(),

@@ -10,9 +10,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use serde::Serialize;
 
-use adanav_model::embedded::pretrain::{
-    pretrain, PretrainOptions, PretrainProgress, PretrainStages,
-};
+use adanav_vla::pretrain::{pretrain, PretrainOptions, PretrainProgress, PretrainStages};
 
 /// Arguments of `adanav bench-pretrain`.
 #[derive(clap::Args, Debug)]

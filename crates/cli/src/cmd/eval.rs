@@ -1,9 +1,9 @@
 //! `adanav eval`: run the AdaNav agent loop with a base model over an episodes file, write
 //! `records.jsonl` as episodes finish (`--resume` continues a run), score with the VLN-CE
-//! metrics and report throughput (see `adanav_model::eval_run`). `--model openai` drives any
+//! metrics and report throughput (see `adanav_run::eval_run`). `--model openai` drives any
 //! OpenAI-compatible server (docs/SERVING.md); `--model embedded` runs the embedded model, and with
 //! `--reasoning-text oracle` it reasons with the oracle's texts (a diagnostic ceiling,
-//! `adanav_model::oracle_reasoning`).
+//! `adanav_run::oracle_reasoning`).
 
 use std::path::{Path, PathBuf};
 
@@ -11,22 +11,19 @@ use anyhow::{bail, Context};
 use clap::ValueEnum;
 
 use adanav::{Calibration, ModeSetKind, PriorConfig, TriggerKind};
-use adanav_model::budget::{calibrate_threshold, BudgetPoint};
-use adanav_model::embedded::GenerationConfig;
-use adanav_model::eval_run::StepThroughput;
-use adanav_model::eval_run::{
+use adanav_model::SimEnvSource;
+use adanav_model::{OpenAiModel, ParserConfig};
+use adanav_run::budget::{calibrate_threshold, BudgetPoint};
+use adanav_run::eval_run::StepThroughput;
+use adanav_run::eval_run::{
     run_eval, run_eval_in, write_throughput, AgentSpec, EvalOptions, EvalRunError, LearnedPolicy,
     Reasoning, Throughput,
 };
-use adanav_model::oracle_reasoning::{OracleEnvSource, OracleReasoner, ReasoningText};
-use adanav_model::SimEnvSource;
-use adanav_model::{OpenAiModel, ParserConfig};
+use adanav_run::oracle_reasoning::{OracleEnvSource, OracleReasoner, ReasoningText};
+use adanav_vla::GenerationConfig;
 
 use super::openai_args::{sim_config, OpenAiArgs};
 
-/// The committed embedded-model checkpoint (found wherever the binary runs; see
-/// [`crate::default_model`]).
-pub use crate::default_model::DEFAULT_CHECKPOINT;
 use crate::flags::{parse_reasoning_text, PriorUnitsArg, BUDGET_FILE};
 use crate::pairing::ModelChoice;
 
@@ -348,7 +345,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             print!("{}", r.table());
         }
         // The per-step details (entropies, reasoning, timings) live in records.jsonl.
-        let records = adanav_model::eval_run::read_records(&args.out.join("records.jsonl"))?;
+        let records = adanav_run::eval_run::read_records(&args.out.join("records.jsonl"))?;
         print_reasoning(&records);
         if summary.skipped == 0 {
             let mut t = StepThroughput::from_records(&records, summary.wall_s);

@@ -1,5 +1,5 @@
 //! `adanav pretrain`: behaviour cloning (with DAgger-style perturbations) of the embedded
-//! VLA on expert trajectories with oracle reasoning texts (`adanav_model::embedded::pretrain`).
+//! VLA on expert trajectories with oracle reasoning texts (`adanav_vla::pretrain`).
 //! Writes a checkpoint directory (model.safetensors, config.json, tokenizer.json,
 //! pretrain_log.jsonl, optimizer state); Ctrl-C loses at most the batches since the last
 //! checkpoint: rerun the same command with `--resume`.
@@ -8,9 +8,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 
-use adanav_model::embedded::pretrain::{
-    pretrain, PretrainConfig, PretrainOptions, PretrainProgress,
-};
+use adanav_vla::pretrain::{pretrain, PretrainConfig, PretrainOptions, PretrainProgress};
 
 /// Arguments of `adanav pretrain`.
 #[derive(clap::Args, Debug)]

@@ -10,11 +10,11 @@ use std::time::Duration;
 use anyhow::{bail, Context};
 
 use adanav::Agent;
-use adanav_model::embedded::GenerationConfig;
-use adanav_model::eval_run::AgentSpec;
 use adanav_model::{OpenAiModel, ParserConfig, SimEnvConfig};
+use adanav_run::eval_run::AgentSpec;
 use adanav_serve::protocol::SimSettings;
 use adanav_serve::{EngineConfig, ServeConfig};
+use adanav_vla::GenerationConfig;
 
 use super::eval::{ModelArg, TriggerFlags};
 use super::openai_args::{sim_config, OpenAiArgs};
@@ -73,7 +73,7 @@ pub struct ModelFlags {
 /// A loaded base model.
 pub enum Loaded {
     /// The embedded VLA.
-    Embedded(Box<adanav_model::embedded::EmbeddedModel>),
+    Embedded(Box<adanav_vla::EmbeddedModel>),
     /// An OpenAI-compatible server.
     OpenAi(Box<OpenAiModel>),
 }

@@ -14,12 +14,12 @@ use anyhow::{bail, Context};
 use adanav::calibrate::CALIBRATION_FILE;
 use adanav::checkpoint::CHECKPOINT_FILE;
 use adanav::{train, Calibration, TrainConfig, TrainOptions};
-use adanav_model::oracle_reasoning::{
+use adanav_model::{OpenAiModel, SimEnvSource};
+use adanav_run::oracle_reasoning::{
     OracleEnvSource, OracleReasoner, ReasoningText, REASONING_TEXT_FILE,
 };
-use adanav_model::{OpenAiModel, SimEnvSource};
 
-use adanav_model::embedded::GenerationConfig;
+use adanav_vla::GenerationConfig;
 
 use super::eval::ModelArg;
 use super::openai_args::{sim_config, OpenAiArgs};

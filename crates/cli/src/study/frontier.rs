@@ -6,7 +6,7 @@
 //! Rows, all on the same val_unseen episodes: the base, interval-N for each configured N,
 //! always, the prior alone (the main table's w/o RL), AdaNav at its argmax (the main
 //! table's row) and at each calls budget b (the threshold on p_final's reasoning mass that
-//! gives b calls per episode on val_seen, `adanav_model::budget`), and a random trigger at
+//! gives b calls per episode on val_seen, `adanav_run::budget`), and a random trigger at
 //! each budget row's measured rate. Paired rows: every trigger against the base; every
 //! trigger that reasons against the interval nearest to it in calls per episode (by
 //! ratio); each budget row against its random twin. The plot draws the families on a log
@@ -16,11 +16,11 @@ use anyhow::{bail, Context};
 
 use adanav::TriggerKind;
 use adanav_eval::stats::wilson;
-use adanav_model::eval_run::Reasoning;
 use adanav_report::{
     hard_trigger_share, plot_frontier, random_matched_rate, Comparison, CurvePoint, FrontierSeries,
     Metric, PairedRow, PlotRef, Table, VariantResult,
 };
+use adanav_run::eval_run::Reasoning;
 
 use super::main_table::{evaluated, Evaluated, MainRun};
 use super::Study;

@@ -9,7 +9,6 @@ use anyhow::Context;
 
 use adanav::{CalibrationStatistic, PriorConfig, TrainConfig, TriggerKind};
 use adanav_eval::EpisodeRecord;
-use adanav_model::eval_run::Reasoning;
 use adanav_report::{
     entropy_by_step, episode_gif, hard_trigger_share, mode_by_step, plot_curve,
     plot_entropy_by_step, plot_hard_share, plot_mode_by_step, plot_reasoning_histogram,
@@ -17,6 +16,7 @@ use adanav_report::{
     Comparison, CurvePoint, GifEpisode, GifOptions, Metric, PairedRow, PlotRef, StudyReport, Table,
     VariantResult,
 };
+use adanav_run::eval_run::Reasoning;
 
 use super::{split_file, Study};
 
@@ -54,7 +54,7 @@ pub fn evaluated(
     name: &str,
     description: &str,
     reasoning: Reasoning,
-    policy: Option<adanav_model::eval_run::LearnedPolicy>,
+    policy: Option<adanav_run::eval_run::LearnedPolicy>,
 ) -> anyhow::Result<Evaluated> {
     let episodes = split_file(&study.cfg.data, "r2r", "val_unseen");
     let n = study.cfg.eval_episodes;

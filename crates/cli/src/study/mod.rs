@@ -32,15 +32,15 @@ use adanav::{
     TrainConfig, TrainOptions, TriggerKind,
 };
 use adanav_eval::EpisodeRecord;
-use adanav_model::budget::{calibrate_threshold, BudgetPoint};
-use adanav_model::embedded::{EmbeddedModel, GenerationConfig};
-use adanav_model::eval_run::{
+use adanav_model::{ParserConfig, SimEnvSource};
+use adanav_run::budget::{calibrate_threshold, BudgetPoint};
+use adanav_run::eval_run::{
     read_records, run_eval_in, AgentSpec, EvalOptions, EvalProgress, LearnedPolicy, Reasoning,
 };
-use adanav_model::oracle_reasoning::{
+use adanav_run::oracle_reasoning::{
     OracleEnvSource, OracleReasoner, ReasoningText, REASONING_TEXT_FILE,
 };
-use adanav_model::{ParserConfig, SimEnvSource};
+use adanav_vla::{EmbeddedModel, GenerationConfig};
 
 /// The held-out learning curve of a training arm, one JSON line per point.
 pub const HELDOUT_FILE: &str = "heldout.jsonl";
@@ -123,7 +123,7 @@ pub struct StudyConfig {
     /// Embedded-model checkpoint (default `models/vla-phase10`, the default pairing's).
     pub checkpoint: PathBuf,
     /// Decode reasoning clauses as instruction spans (default true, the default pairing's;
-    /// `adanav_model::embedded::span`).
+    /// `adanav_vla::span`).
     pub instruction_spans: bool,
     /// val_seen episodes run without reasoning to calibrate tau0 (default 40).
     pub calibration_episodes: usize,
@@ -232,7 +232,7 @@ pub struct FrontierConfig {
     /// N of the interval-N rows, decision steps (default [2, 5, 10, 20, 40]).
     pub intervals: Vec<u32>,
     /// Calls per episode of AdaNav's budget rows (default [1, 2, 3, 5]); each threshold is
-    /// chosen on val_seen (`adanav_model::budget`), never on the test split.
+    /// chosen on val_seen (`adanav_run::budget`), never on the test split.
     pub budgets: Vec<f64>,
     /// val_seen episodes each budget's threshold is chosen on (default 150).
     pub budget_episodes: usize,
@@ -750,7 +750,7 @@ impl Study {
         let (sim, batch) = (self.sim_config(), self.cfg.batch);
         let t = Instant::now();
         let b = bar(
-            adanav_model::budget::PROBES as u64,
+            adanav_run::budget::PROBES as u64,
             &format!("{name} threshold"),
         );
         let point = with_reasoner!(self, |model, source| calibrate_threshold(

@@ -7,11 +7,11 @@ use std::time::Duration;
 
 use adanav::Agent;
 use adanav::NavModel;
-use adanav_model::embedded::EmbeddedModel;
-use adanav_model::eval_run::{AgentSpec, Reasoning};
 use adanav_model::{ParserConfig, RgbFrame, SimEnvConfig};
+use adanav_run::eval_run::{AgentSpec, Reasoning};
 use adanav_serve::protocol::SimSettings;
 use adanav_serve::{EngineConfig, ServeConfig, Server};
+use adanav_vla::EmbeddedModel;
 
 /// The committed default checkpoint.
 pub fn model() -> EmbeddedModel {
