@@ -14,6 +14,7 @@
 #![deny(missing_docs)]
 
 pub mod attention;
+pub mod calls;
 pub mod checkpoint;
 pub mod config;
 pub mod engine;
@@ -21,9 +22,11 @@ pub mod gemm;
 pub mod model;
 pub mod ops;
 pub mod oracle;
+pub mod policy;
 pub mod pretrain;
 pub mod prompt;
 pub mod self_taught;
+pub mod slots;
 pub mod span;
 pub mod tokenizer;
 pub mod train_decoder;
@@ -32,11 +35,11 @@ pub mod transformer;
 pub mod vision;
 pub mod vla;
 
+pub use calls::{CallStats, CallTotals};
 pub use checkpoint::{load_checkpoint, save_checkpoint, LoadedVla};
 pub use config::VlaConfig;
-pub use model::{
-    configure_inference_threads, CallStats, CallTotals, EmbeddedModel, EmbeddedPolicy,
-    GenerationConfig, REASONER_DIR,
-};
+pub use model::{EmbeddedModel, GenerationConfig, REASONER_DIR};
+pub use policy::EmbeddedPolicy;
+pub use slots::{configure_inference_threads, slot_threads};
 pub use tokenizer::VlaTokenizer;
 pub use vla::Vla;

@@ -7,8 +7,10 @@
 //! The action entropy is exact: every generated token's full-vocabulary logits are
 //! returned (`TokenDistributions::FullLogits`) for the action text's tokens (EOS
 //! excluded). Decoding is greedy unless a temperature is set, in which case each slot
-//! samples from its rollout seed. Slots run in parallel on [`slot_threads`] OS threads,
-//! each doing its candle work single-threaded ([`configure_inference_threads`]).
+//! samples from its rollout seed. Slots run in parallel on [`crate::slot_threads`] OS threads,
+//! each doing its candle work single-threaded ([`crate::configure_inference_threads`]).
+//! Beside it: the call counters ([`crate::calls`]), the slot scheduler ([`crate::slots`])
+//! and the DAgger learner over a checkpoint ([`crate::policy`]).
 
 use std::time::Instant;
 
@@ -21,20 +23,20 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use super::calls::{CallCounters, CallStats};
 use super::checkpoint::LoadedVla;
 use super::engine::{EncodedFrame, Engine, HostFrames, Scratch, Segment, SeqCache};
 use super::prompt::{
     action_history_ids, action_window, build_prompt, history_indices, prompt_len, FrameRef, Memory,
     Task, INSTRUCTION_START,
 };
+use super::slots::run_slot_batches;
 use super::span::SpanConstraint;
-use super::trajectory::{PolicyEpisode, RolloutPolicy};
 use super::vision::FrameTokens;
 use super::vla::{CopySpan, Piece};
 use adanav_model::error::{ModelError, Result};
 use adanav_model::parse::{parse_action, ParserConfig};
 use adanav_model::sim_env::RgbFrame;
-use adanav_sim::Action;
 
 /// Decoding settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -127,107 +129,6 @@ impl Slot {
         if keep_raw {
             self.reasoner_frames.raw.push(frame.clone());
             self.reasoner_frames.hist.push(None);
-        }
-    }
-}
-
-/// Totals over one kind of call (see [`EmbeddedModel::call_stats`]).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
-pub struct CallTotals {
-    /// Calls.
-    pub calls: u64,
-    /// Prompt positions read (text tokens plus visual tokens), summed over calls.
-    pub prompt_tokens: u64,
-    /// Tokens decoded (EOS included), summed over calls.
-    pub generated_tokens: u64,
-    /// Wall time inside the calls, seconds (slots run in parallel, so this sums the
-    /// threads' times; a batch's time is shared equally by its calls).
-    pub wall_s: f64,
-    /// Floating-point operations (a multiply-add counts two) of the matrix products,
-    /// attention and heads, the frame encodings counted with the action calls.
-    #[serde(default)]
-    pub flops: u64,
-}
-
-impl CallTotals {
-    /// Mean prompt positions per call.
-    pub fn prompt_per_call(&self) -> f64 {
-        self.prompt_tokens as f64 / self.calls as f64
-    }
-
-    /// Mean decoded tokens per call.
-    pub fn generated_per_call(&self) -> f64 {
-        self.generated_tokens as f64 / self.calls as f64
-    }
-
-    /// Mean wall time per call, milliseconds.
-    pub fn ms_per_call(&self) -> f64 {
-        1e3 * self.wall_s / self.calls as f64
-    }
-
-    /// Mean floating-point operations per call, millions.
-    pub fn mflops_per_call(&self) -> f64 {
-        1e-6 * self.flops as f64 / self.calls as f64
-    }
-}
-
-/// What the model's calls cost since the last [`EmbeddedModel::reset_call_stats`]: action
-/// calls (on the action network) and reasoning calls (on the reasoner when there is one).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
-pub struct CallStats {
-    /// Action calls.
-    pub act: CallTotals,
-    /// Reasoning calls.
-    pub reason: CallTotals,
-}
-
-/// Lock-free counters behind [`CallStats`] (slot threads add to them concurrently).
-#[derive(Debug, Default)]
-struct CallCounters {
-    act: [std::sync::atomic::AtomicU64; 5],
-    reason: [std::sync::atomic::AtomicU64; 5],
-}
-
-impl CallCounters {
-    /// One call of `task`: prompt positions read, tokens decoded, its share of the wall
-    /// time and the floating-point operations it ran.
-    fn add(&self, task: Task, prompt: usize, generated: usize, secs: f64, flops: u64) {
-        use std::sync::atomic::Ordering::Relaxed;
-        let c = self.of(task);
-        c[0].fetch_add(1, Relaxed);
-        c[1].fetch_add(prompt as u64, Relaxed);
-        c[2].fetch_add(generated as u64, Relaxed);
-        c[3].fetch_add((secs * 1e9) as u64, Relaxed);
-        c[4].fetch_add(flops, Relaxed);
-    }
-
-    /// Work outside any call that belongs to calls of `task` (encoding a frame).
-    fn add_flops(&self, task: Task, flops: u64) {
-        self.of(task)[4].fetch_add(flops, std::sync::atomic::Ordering::Relaxed);
-    }
-
-    fn of(&self, task: Task) -> &[std::sync::atomic::AtomicU64; 5] {
-        match task {
-            Task::Act => &self.act,
-            Task::Reason(_) => &self.reason,
-        }
-    }
-
-    fn totals(c: &[std::sync::atomic::AtomicU64; 5]) -> CallTotals {
-        use std::sync::atomic::Ordering::Relaxed;
-        CallTotals {
-            calls: c[0].load(Relaxed),
-            prompt_tokens: c[1].load(Relaxed),
-            generated_tokens: c[2].load(Relaxed),
-            wall_s: c[3].load(Relaxed) as f64 * 1e-9,
-            flops: c[4].load(Relaxed),
-        }
-    }
-
-    fn reset(&self) {
-        use std::sync::atomic::Ordering::Relaxed;
-        for a in self.act.iter().chain(&self.reason) {
-            a.store(0, Relaxed);
         }
     }
 }
@@ -369,10 +270,7 @@ impl EmbeddedModel {
     /// What the calls since the last [`EmbeddedModel::reset_call_stats`] cost (tokens read
     /// and decoded, time), by kind of call.
     pub fn call_stats(&self) -> CallStats {
-        CallStats {
-            act: CallCounters::totals(&self.counters.act),
-            reason: CallCounters::totals(&self.counters.reason),
-        }
+        self.counters.stats()
     }
 
     /// Zeroes [`EmbeddedModel::call_stats`].
@@ -1114,106 +1012,6 @@ fn sample(logits: &[f32], temperature: f64, rng: &mut ChaCha8Rng) -> u32 {
     (w.len() - 1) as u32
 }
 
-/// Threads that run slots in parallel: `ADANAV_SLOT_THREADS` when set to a positive number,
-/// otherwise the machine's available parallelism.
-/// Read once per process (every model call asks).
-pub fn slot_threads() -> usize {
-    static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
-    *THREADS.get_or_init(|| {
-        std::env::var("ADANAV_SLOT_THREADS")
-            .ok()
-            .and_then(|v| v.parse::<usize>().ok())
-            .filter(|&n| n > 0)
-            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-    })
-}
-
-/// Splits the requested slots into [`slot_threads`] contiguous batches, runs `f` once per
-/// batch on its own thread (so a batch's slots can share each forward pass) and returns the
-/// outputs in request order; `f` returns one output per batch entry, in batch order. A slot
-/// requested twice or out of range is an error of `call`.
-fn run_slot_batches<T, O, F>(
-    slots: &mut [Slot],
-    requests: Vec<(usize, T)>,
-    call: &'static str,
-    f: F,
-) -> adanav::Result<Vec<O>>
-where
-    T: Send,
-    O: Send,
-    F: Fn(Vec<(&mut Slot, T)>) -> adanav::Result<Vec<O>> + Sync,
-{
-    let n = requests.len();
-    let mut order: Vec<(usize, usize, T)> = requests
-        .into_iter()
-        .enumerate()
-        .map(|(k, (slot, t))| (slot, k, t))
-        .collect();
-    order.sort_by_key(|o| o.0);
-    if order.windows(2).any(|w| w[0].0 == w[1].0) {
-        return Err(adanav::CoreError::config(
-            call,
-            "a slot was requested twice in one call",
-        ));
-    }
-    if let Some(o) = order.iter().find(|o| o.0 >= slots.len()) {
-        return Err(adanav::CoreError::config(call, format!("no slot {}", o.0)));
-    }
-    let mut work = Vec::with_capacity(n);
-    let mut it = order.into_iter().peekable();
-    for (i, s) in slots.iter_mut().enumerate() {
-        if it.peek().is_some_and(|o| o.0 == i) {
-            if let Some((_, k, t)) = it.next() {
-                work.push((s, k, t));
-            }
-        }
-    }
-    let run = |chunk: Vec<(&mut Slot, usize, T)>| -> adanav::Result<Vec<(usize, O)>> {
-        let (keys, batch): (Vec<usize>, Vec<(&mut Slot, T)>) =
-            chunk.into_iter().map(|(s, k, t)| (k, (s, t))).unzip();
-        let outs = f(batch)?;
-        if outs.len() != keys.len() {
-            return Err(adanav::CoreError::config(call, "a request got no output"));
-        }
-        Ok(keys.into_iter().zip(outs).collect())
-    };
-    // Contiguous chunks of slots on scoped OS threads; candle's own products stay on one
-    // thread each (see `configure_inference_threads`), so the cores serve whole batches.
-    let threads = slot_threads().min(work.len()).max(1);
-    let per = work.len().div_ceil(threads);
-    let mut chunks: Vec<Vec<(&mut Slot, usize, T)>> = Vec::with_capacity(threads);
-    let mut rest = work.into_iter();
-    for _ in 0..threads {
-        chunks.push(rest.by_ref().take(per).collect());
-    }
-    let results: Vec<adanav::Result<Vec<(usize, O)>>> = if chunks.len() <= 1 {
-        chunks.into_iter().map(run).collect()
-    } else {
-        std::thread::scope(|scope| {
-            let mut chunks = chunks.into_iter();
-            let first = chunks.next().unwrap_or_default();
-            let handles: Vec<_> = chunks.map(|c| scope.spawn(|| run(c))).collect();
-            let mut all = vec![run(first)];
-            for h in handles {
-                match h.join() {
-                    Ok(r) => all.push(r),
-                    Err(p) => std::panic::resume_unwind(p),
-                }
-            }
-            all
-        })
-    };
-    let mut outs: Vec<Option<O>> = (0..n).map(|_| None).collect();
-    for r in results {
-        for (k, o) in r? {
-            outs[k] = Some(o);
-        }
-    }
-    outs.into_iter()
-        .map(|o| o.ok_or_else(|| adanav::CoreError::config(call, "a request got no output")))
-        .collect()
-}
-
 thread_local! {
     /// Each slot thread's engine buffers, reused across calls.
     static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
@@ -1432,137 +1230,4 @@ impl NavModel for EmbeddedModel {
         }
         Ok(())
     }
-}
-
-/// A checkpoint as DAgger's learner ([`RolloutPolicy`]): greedy, without reasoning, reading
-/// frames at the checkpoint's camera, exactly as `adanav eval --reasoning none` runs it.
-/// Episodes roll out in parallel; each takes a model from a pool (loading another copy when
-/// the pool is empty, so at most one per worker thread) and puts it back when it ends.
-#[derive(Debug)]
-pub struct EmbeddedPolicy {
-    dir: std::path::PathBuf,
-    camera: adanav_sim::render::Camera,
-    pool: std::sync::Mutex<Vec<EmbeddedModel>>,
-}
-
-impl EmbeddedPolicy {
-    /// Loads the checkpoint directory `dir` (errors name it).
-    pub fn load(dir: &std::path::Path) -> Result<EmbeddedPolicy> {
-        let model = EmbeddedModel::from_checkpoint(dir)?;
-        Ok(EmbeddedPolicy {
-            dir: dir.to_path_buf(),
-            camera: model.sim_config().camera,
-            pool: std::sync::Mutex::new(vec![model]),
-        })
-    }
-
-    fn take(&self) -> Result<EmbeddedModel> {
-        let pooled = self
-            .pool
-            .lock()
-            .map_err(|_| ModelError::Tensor("learner pool lock poisoned".into()))?
-            .pop();
-        match pooled {
-            Some(m) => Ok(m),
-            None => EmbeddedModel::from_checkpoint(&self.dir),
-        }
-    }
-}
-
-/// One episode of an [`EmbeddedPolicy`]: slot 0 of a pooled model.
-struct PolicyRun<'a> {
-    policy: &'a EmbeddedPolicy,
-    model: Option<EmbeddedModel>,
-    episode_id: String,
-}
-
-impl PolicyRun<'_> {
-    fn model(&mut self) -> Result<&mut EmbeddedModel> {
-        self.model
-            .as_mut()
-            .ok_or_else(|| ModelError::Tensor("learner used after its episode ended".into()))
-    }
-
-    fn err(&self, e: adanav::CoreError) -> ModelError {
-        ModelError::Data {
-            episode_id: self.episode_id.clone(),
-            problem: format!("learner: {e}"),
-        }
-    }
-}
-
-impl Drop for PolicyRun<'_> {
-    fn drop(&mut self) {
-        if let Some(mut m) = self.model.take() {
-            // Ending a slot only drops cached tensors; a poisoned pool just loses the copy.
-            let _ = m.end(&[0]);
-            if let Ok(mut pool) = self.policy.pool.lock() {
-                pool.push(m);
-            }
-        }
-    }
-}
-
-impl PolicyEpisode for PolicyRun<'_> {
-    fn observe(&mut self, frame: &RgbFrame) -> Result<()> {
-        let r = self.model()?.observe(0, frame);
-        r.map_err(|e| self.err(e))
-    }
-
-    fn decide(&mut self, frame: &RgbFrame) -> Result<Vec<Action>> {
-        let r = self.model()?.act(&[ActRequest {
-            slot: 0,
-            obs: frame,
-        }]);
-        let mut out = r.map_err(|e| self.err(e))?;
-        Ok(out.pop().map(|o| o.actions).unwrap_or_default())
-    }
-}
-
-impl RolloutPolicy for EmbeddedPolicy {
-    fn camera(&self) -> adanav_sim::render::Camera {
-        self.camera
-    }
-
-    fn start(
-        &self,
-        episode_id: &str,
-        instruction: &str,
-        seed: u64,
-    ) -> Result<Box<dyn PolicyEpisode + '_>> {
-        let mut model = self.take()?;
-        let begun = model.begin_all(&[EpisodeStart {
-            episode_id: episode_id.to_string(),
-            instruction: instruction.to_string(),
-            seed,
-        }]);
-        let run = PolicyRun {
-            policy: self,
-            model: Some(model),
-            episode_id: episode_id.to_string(),
-        };
-        begun.map_err(|e| run.err(e))?;
-        Ok(Box::new(run))
-    }
-}
-
-/// Configures the process for in-process inference: everything on one thread (the global
-/// rayon pool with one thread, and `RAYON_NUM_THREADS=1`, which candle reads on every
-/// matrix product). At inference the tensors are tiny (one token at a time) and candle's
-/// internal parallel loops cost more in thread wake-ups than they save: measured with
-/// `adanav bench-model` on the 2-core reference machine, one thread gave 236 decisions/s at
-/// batch 1 and 258 at batch 16, against 111 and 223 with a 2-thread pool. Parallelism
-/// comes from whole slots on OS threads instead ([`slot_threads`]); inference code keeps
-/// off the pool altogether (e.g. [`super::ops::softmax_last_dim_inference`]), since a
-/// call into it from a slot thread waits on its one worker. Call it first thing in
-/// `main`, before any other thread exists; a no-op after the first call.
-pub fn configure_inference_threads() {
-    static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| {
-        // An error means a pool exists already (then its size stays).
-        let _ = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build_global();
-        std::env::set_var("RAYON_NUM_THREADS", "1");
-    });
 }

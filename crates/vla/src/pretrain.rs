@@ -39,7 +39,7 @@ use super::checkpoint::{
     init_random, load_checkpoint, load_checkpoint_as, save_checkpoint, LoadedVla, WEIGHTS_FILE,
 };
 use super::config::VlaConfig;
-use super::model::EmbeddedPolicy;
+use super::policy::EmbeddedPolicy;
 use super::prompt::{
     action_history_ids, action_window, build_prompt, history_indices, prompt_len, FrameRef, Memory,
     Task, INSTRUCTION_START,
