@@ -417,15 +417,12 @@ pub enum EvalRunError {
 
 impl EvalRunError {
     /// Whether rerunning with `--resume` can continue where this failure stopped: a failed
-    /// model call, env or record write mid-run, not a refused input or a refused resume.
+    /// model call (a server down, a timeout) or record write (a full disk) mid-run. Not a
+    /// refused input or resume, nor an episode the env refuses (rerunning meets it again).
     pub fn resumable(&self) -> bool {
-        use adanav::CoreError;
         match self {
             EvalRunError::Write { .. } => true,
-            EvalRunError::Core(e) => matches!(
-                e,
-                CoreError::Model { .. } | CoreError::Env { .. } | CoreError::Candle(_)
-            ),
+            EvalRunError::Core(e) => matches!(e, adanav::CoreError::Model { .. }),
             _ => false,
         }
     }

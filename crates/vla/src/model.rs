@@ -112,6 +112,22 @@ struct Slot {
 }
 
 impl Slot {
+    /// The key/value cache of calls on `role`'s network.
+    fn cache(&self, role: Role) -> &SeqCache {
+        match role {
+            Role::Action => &self.cache,
+            Role::Reasoner => &self.reasoner_cache,
+        }
+    }
+
+    /// [`Slot::cache`], mutable.
+    fn cache_mut(&mut self, role: Role) -> &mut SeqCache {
+        match role {
+            Role::Action => &mut self.cache,
+            Role::Reasoner => &mut self.reasoner_cache,
+        }
+    }
+
     /// Appends an encoded frame as the newest one (and, with a separate reasoner, the raw
     /// frame for it to encode when it reads it); a new frame means the pending action was
     /// executed.
@@ -131,6 +147,32 @@ impl Slot {
             self.reasoner_frames.hist.push(None);
         }
     }
+}
+
+/// Which network a call runs on, and so which of a slot's caches and frame views it uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Role {
+    /// The action network (also the reasoner when there is no separate one).
+    Action,
+    /// The separate reasoner.
+    Reasoner,
+}
+
+/// One network as a call runs it: its weights (candle, the reference decoder) and their
+/// host copies for the engine.
+#[derive(Clone, Copy)]
+struct Network<'a> {
+    net: &'a LoadedVla,
+    engine: &'a Engine,
+}
+
+/// How calls decode: sampling settings, the instruction-span ids (reasoning calls with
+/// spans on), and whether the candle reference decoder runs instead of the engine.
+#[derive(Clone, Copy)]
+struct Decoding {
+    gen: GenerationConfig,
+    spans: Option<SpanIds>,
+    reference: bool,
 }
 
 /// The embedded model.
@@ -547,26 +589,22 @@ impl EmbeddedModel {
 
     /// Runs one batch of calls on the engine ([`EmbeddedModel::call_batch`]) or, with
     /// `reference`, slot by slot on candle; errors name the episode.
-    #[allow(clippy::too_many_arguments)]
     fn run_calls(
-        net: &LoadedVla,
-        engine: &Engine,
+        network: Network<'_>,
         counters: &CallCounters,
-        gen: GenerationConfig,
-        spans: Option<SpanIds>,
+        dec: Decoding,
         items: &mut [(&mut Slot, Task)],
-        reasoner: bool,
-        reference: bool,
+        role: Role,
     ) -> adanav::Result<Vec<Generated>> {
         let call = match items.first().map(|i| i.1) {
             Some(Task::Reason(_)) => "reason",
             _ => "act",
         };
-        if reference {
+        if dec.reference {
             return items
                 .iter_mut()
                 .map(|(slot, task)| {
-                    Self::call_reference(net, counters, gen, spans, slot, *task, reasoner)
+                    Self::call_reference(network.net, counters, dec, slot, *task, role)
                         .map_err(|e| core_err(call, &slot.episode_id, e))
                 })
                 .collect();
@@ -578,16 +616,7 @@ impl EmbeddedModel {
         SCRATCH
             .with(|s| {
                 let mut scratch = s.borrow_mut();
-                Self::call_batch(
-                    net,
-                    engine,
-                    counters,
-                    gen,
-                    spans,
-                    items,
-                    reasoner,
-                    &mut scratch,
-                )
+                Self::call_batch(network, counters, dec, items, role, &mut scratch)
             })
             .map_err(|(eid, e)| core_err(call, eid.as_deref().unwrap_or(&episode), e))
     }
@@ -599,17 +628,16 @@ impl EmbeddedModel {
     /// `spans`: constrain the clause after "now :" to an instruction span.
     /// `reasoner`: the calls run on the separate reasoner `net` and read its view of
     /// the frames.
-    #[allow(clippy::too_many_arguments)]
     fn call_batch(
-        net: &LoadedVla,
-        engine: &Engine,
+        network: Network<'_>,
         counters: &CallCounters,
-        gen: GenerationConfig,
-        spans: Option<SpanIds>,
+        dec: Decoding,
         items: &mut [(&mut Slot, Task)],
-        reasoner: bool,
+        role: Role,
         scratch: &mut Scratch,
     ) -> std::result::Result<Vec<Generated>, (Option<String>, ModelError)> {
+        let Network { net, engine } = network;
+        let Decoding { gen, spans, .. } = dec;
         let batch = |e: ModelError| (None, e);
         let t0 = Instant::now();
         let flops0 = Engine::thread_flops();
@@ -626,11 +654,12 @@ impl EmbeddedModel {
             let eid = slot.episode_id.clone();
             let mut stage1 = || -> Result<()> {
                 let view;
-                let seen = if reasoner {
-                    view = Self::reasoner_view(net, counters, slot, *task)?;
-                    &view
-                } else {
-                    &slot.seen
+                let seen = match role {
+                    Role::Reasoner => {
+                        view = Self::reasoner_view(net, counters, slot, *task)?;
+                        &view
+                    }
+                    Role::Action => &slot.seen,
                 };
                 let (prompt, idx) = Self::prompt(net, slot, seen, *task)?;
                 let hist = Self::history_of(seen, &idx)?;
@@ -653,10 +682,10 @@ impl EmbeddedModel {
                 };
                 let rest = head.split_off(plen);
                 let prefix = std::mem::replace(head, rest);
-                let cache = if reasoner {
-                    &mut slot.reasoner_cache
-                } else {
-                    &mut slot.cache
+                // Field by field: `frames` still borrows the slot's frame view.
+                let cache = match role {
+                    Role::Action => &mut slot.cache,
+                    Role::Reasoner => &mut slot.reasoner_cache,
                 };
                 let todo = cache.sync_prefix(&prefix, d);
                 if !todo.is_empty() {
@@ -672,7 +701,7 @@ impl EmbeddedModel {
             stage1().map_err(|e| (Some(eid), e))?;
         }
         if !prefix_rows.is_empty() {
-            let mut caches = caches_of(items, reasoner);
+            let mut caches = caches_of(items, role);
             let mut segs: Vec<Segment> = prefix_rows
                 .into_iter()
                 .filter_map(|(k, ids, x)| {
@@ -688,7 +717,7 @@ impl EmbeddedModel {
         // Stage 2: the rest of every prompt; each slot's last row starts its decoding.
         let lens: Vec<usize> = suffixes.iter().map(|x| x.len() / d).collect();
         let out = {
-            let caches = caches_of(items, reasoner);
+            let caches = caches_of(items, role);
             let mut segs: Vec<Segment> = caches
                 .into_iter()
                 .zip(suffixes)
@@ -716,11 +745,7 @@ impl EmbeddedModel {
             items.iter().map(|(s, _)| s.instruction.clone()).collect();
         let mut copy: Vec<Option<Vec<f32>>> = Vec::with_capacity(n);
         for ((slot, task), ids) in items.iter().zip(&instructions) {
-            let c = if reasoner {
-                &slot.reasoner_cache
-            } else {
-                &slot.cache
-            };
+            let c = slot.cache(role);
             copy.push(
                 (matches!(task, Task::Reason(_)) && engine.has_copy_head() && !ids.is_empty())
                     .then(|| c.prefix_hidden(INSTRUCTION_START, ids.len(), d))
@@ -771,7 +796,7 @@ impl EmbeddedModel {
                     continue;
                 }
                 ids[k].push(next);
-                let pos = cache_mut(items[k].0, reasoner).len();
+                let pos = items[k].0.cache_mut(role).len();
                 if ids[k].len() < max[k] && pos < cfg.max_seq {
                     fed.push((k, next));
                 }
@@ -782,7 +807,7 @@ impl EmbeddedModel {
             let mut xs = Vec::with_capacity(fed.len());
             for &(k, next) in &fed {
                 let mut x = Vec::with_capacity(d);
-                let pos = cache_mut(items[k].0, reasoner).len();
+                let pos = items[k].0.cache_mut(role).len();
                 let frames = HostFrames {
                     current: &[],
                     history: &[],
@@ -792,7 +817,7 @@ impl EmbeddedModel {
                     .map_err(batch)?;
                 xs.push(x);
             }
-            let mut caches = caches_of(items, reasoner);
+            let mut caches = caches_of(items, role);
             let mut segs: Vec<Segment> = fed
                 .iter()
                 .zip(xs)
@@ -813,7 +838,7 @@ impl EmbeddedModel {
         }
         // The prompts' rows leave the caches; the prefixes stay for the next call.
         for (slot, _) in items.iter_mut() {
-            cache_mut(slot, reasoner).rewind(d);
+            slot.cache_mut(role).rewind(d);
         }
         let secs = t0.elapsed().as_secs_f64() / n.max(1) as f64;
         let flops = (Engine::thread_flops() - flops0) / n.max(1) as u64;
@@ -827,26 +852,26 @@ impl EmbeddedModel {
 
     /// Runs one call for one slot with candle's [`super::vla::Vla::generate_copy`] (the
     /// reference the engine is checked against): the generated ids and per-token logits.
-    #[allow(clippy::too_many_arguments)]
     fn call_reference(
         net: &LoadedVla,
         counters: &CallCounters,
-        gen: GenerationConfig,
-        spans: Option<SpanIds>,
+        dec: Decoding,
         slot: &mut Slot,
         task: Task,
-        reasoner: bool,
+        role: Role,
     ) -> Result<(Vec<u32>, Vec<Vec<f32>>)> {
+        let Decoding { gen, spans, .. } = dec;
         let t0 = Instant::now();
         let vla = &net.vla;
         let cfg = vla.config();
         let special = net.tokenizer.special();
         let view;
-        let seen = if reasoner {
-            view = Self::reasoner_view(net, counters, slot, task)?;
-            &view
-        } else {
-            &slot.seen
+        let seen = match role {
+            Role::Reasoner => {
+                view = Self::reasoner_view(net, counters, slot, task)?;
+                &view
+            }
+            Role::Action => &slot.seen,
         };
         let (prompt, idx) = Self::prompt(net, slot, seen, task)?;
         let d = cfg.d_model;
@@ -900,23 +925,11 @@ impl EmbeddedModel {
     }
 }
 
-/// The cache a call on the action network (`reasoner = false`) or the reasoner uses.
-fn cache_mut(slot: &mut Slot, reasoner: bool) -> &mut SeqCache {
-    if reasoner {
-        &mut slot.reasoner_cache
-    } else {
-        &mut slot.cache
-    }
-}
-
 /// Every item's cache, each taken at most once.
-fn caches_of<'s>(
-    items: &'s mut [(&mut Slot, Task)],
-    reasoner: bool,
-) -> Vec<Option<&'s mut SeqCache>> {
+fn caches_of<'s>(items: &'s mut [(&mut Slot, Task)], role: Role) -> Vec<Option<&'s mut SeqCache>> {
     items
         .iter_mut()
-        .map(|(s, _)| Some(cache_mut(s, reasoner)))
+        .map(|(s, _)| Some(s.cache_mut(role)))
         .collect()
 }
 
@@ -1100,9 +1113,13 @@ impl NavModel for EmbeddedModel {
                 .into_iter()
                 .map(|(slot, _)| (slot, Task::Act))
                 .collect();
-            let outs = Self::run_calls(
-                net, engine, counters, gen, None, &mut items, false, reference,
-            )?;
+            let dec = Decoding {
+                gen,
+                spans: None,
+                reference,
+            };
+            let network = Network { net, engine };
+            let outs = Self::run_calls(network, counters, dec, &mut items, Role::Action)?;
             let wall_ms = t0.elapsed().as_secs_f64() * 1e3 / items.len().max(1) as f64;
             items
                 .into_iter()
@@ -1140,9 +1157,9 @@ impl NavModel for EmbeddedModel {
     fn reason(&mut self, requests: &[ReasonRequest]) -> adanav::Result<Vec<ReasonOutput>> {
         // A separate reasoner writes the text; the memory it updates is the slot's, which
         // both networks read.
-        let (net, engine, on_reasoner) = match (&self.reasoner, &self.reasoner_engine) {
-            (Some(r), Some(e)) => (r, e, true),
-            _ => (&self.net, &self.engine, false),
+        let (net, engine, role) = match (&self.reasoner, &self.reasoner_engine) {
+            (Some(r), Some(e)) => (r, e, Role::Reasoner),
+            _ => (&self.net, &self.engine, Role::Action),
         };
         let counters = &self.counters;
         let gen = self.gen;
@@ -1156,16 +1173,12 @@ impl NavModel for EmbeddedModel {
                 .into_iter()
                 .map(|(s, mode)| (s, Task::Reason(mode)))
                 .collect();
-            let outs = Self::run_calls(
-                net,
-                engine,
-                counters,
+            let dec = Decoding {
                 gen,
                 spans,
-                &mut items,
-                on_reasoner,
                 reference,
-            )?;
+            };
+            let outs = Self::run_calls(Network { net, engine }, counters, dec, &mut items, role)?;
             let wall_ms = t0.elapsed().as_secs_f64() * 1e3 / items.len().max(1) as f64;
             items
                 .into_iter()
