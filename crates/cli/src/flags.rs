@@ -48,3 +48,35 @@ pub const BUDGET_FILE: &str = "budget.json";
 pub fn parse_reasoning_text(s: &str) -> Result<ReasoningText, String> {
     s.parse()
 }
+
+/// The "(rerun with --resume to continue)" of a failed resumable run, said only where it
+/// helps: the run's state file exists, and either this call started the run or it made
+/// progress before failing (a resume refused at its start, say for another config, gets no
+/// hint: rerunning it would be refused again).
+pub fn resume_hint(state: &std::path::Path, resumed: bool, progressed: bool) -> &'static str {
+    if state.is_file() && (!resumed || progressed) {
+        " (rerun with --resume to continue)"
+    } else {
+        ""
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::resume_hint;
+
+    #[test]
+    fn the_resume_hint_is_given_only_where_resuming_continues_the_run() {
+        let dir = tempfile::tempdir().unwrap();
+        let state = dir.path().join("state.json");
+        // No state written: nothing to resume.
+        assert_eq!(resume_hint(&state, false, false), "");
+        std::fs::write(&state, "{}").unwrap();
+        // A run this call started, failing before or after progress.
+        assert!(resume_hint(&state, false, false).contains("--resume"));
+        assert!(resume_hint(&state, false, true).contains("--resume"));
+        // A resume that failed at once (refused): no hint; one that made progress: a hint.
+        assert_eq!(resume_hint(&state, true, false), "");
+        assert!(resume_hint(&state, true, true).contains("--resume"));
+    }
+}

@@ -80,6 +80,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
+    // Whether this call trained a batch before any failure (see `flags::resume_hint`).
+    let progressed = std::sync::atomic::AtomicBool::new(false);
     let progress = |p: PretrainProgress| match p {
         PretrainProgress::Rollouts(done, total) => {
             bar.set_prefix("expert rollouts");
@@ -92,6 +94,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             action_loss,
             reason_loss,
         } => {
+            progressed.store(true, std::sync::atomic::Ordering::Relaxed);
             if bar.length() != Some(total as u64) {
                 bar.set_prefix("pretrain");
                 bar.set_length(total as u64);
@@ -111,10 +114,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         provenance,
     };
     let out = pretrain(&cfg, &opts).with_context(|| {
-        format!(
-            "pretraining into {} (rerun with --resume to continue)",
-            args.out.display()
-        )
+        let hint = crate::flags::resume_hint(
+            &args.out.join(adanav_vla::pretrain::STATE_FILE),
+            args.resume,
+            progressed.load(std::sync::atomic::Ordering::Relaxed),
+        );
+        format!("pretraining into {}{hint}", args.out.display())
     })?;
     bar.finish();
     println!(

@@ -198,6 +198,7 @@ where
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let mut resume = args.resume;
+    let mut progressed = false;
     loop {
         let opts = TrainOptions {
             run_dir: Some(&args.out),
@@ -205,12 +206,15 @@ where
             max_iterations_this_call: Some(1),
         };
         let out = train(model, source, cfg, opts).with_context(|| {
-            format!(
-                "training on {} (rerun with --resume to continue)",
-                args.episodes.display()
-            )
+            let hint = crate::flags::resume_hint(
+                &args.out.join(adanav::checkpoint::CHECKPOINT_FILE),
+                args.resume,
+                progressed,
+            );
+            format!("training on {}{hint}", args.episodes.display())
         })?;
         resume = true;
+        progressed = true;
         bar.set_position(out.iterations_done as u64);
         if let Some(log) = out.logs.last() {
             bar.set_message(format!(
