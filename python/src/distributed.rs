@@ -99,6 +99,7 @@ fn train_distributed(
                 call: "rollouts",
                 episode_id: String::new(),
                 problem: crate::plugin::keep(&stash, e),
+                source: None,
             })?;
         texts
             .iter()

@@ -59,6 +59,7 @@ fn model_err(stash: &Stash, call: &'static str, episode_id: &str, e: PyErr) -> C
         call,
         episode_id: episode_id.to_string(),
         problem: keep(stash, e),
+        source: None,
     }
 }
 
@@ -169,6 +170,7 @@ impl PyModel {
             call: "act",
             episode_id: id.to_string(),
             problem,
+            source: None,
         };
         let actions = match actions {
             Some(ids) => ids

@@ -413,7 +413,7 @@ impl BatchSimulator {
                     .zip(actions.par_iter().zip(resets.par_iter()))
                     .map(|(env, (&a, &r))| {
                         let env = env.as_mut().ok_or_else(|| {
-                            adanav::CoreError::config("env", "slot without an episode")
+                            adanav::CoreError::invariant("env: a slot without an episode")
                         })?;
                         let frame = if r >= 0 {
                             env.reset()?

@@ -215,6 +215,7 @@ fn check_len(call: &'static str, got: usize, want: usize) -> Result<()> {
             call,
             episode_id: String::new(),
             problem: format!("returned {got} outputs for {want} requests"),
+            source: None,
         })
     }
 }
@@ -429,7 +430,7 @@ impl Agent {
         out.into_iter()
             .enumerate()
             .map(|(i, r)| {
-                r.ok_or_else(|| CoreError::config("agent", format!("episode {i} never ended")))
+                r.ok_or_else(|| CoreError::invariant(format!("agent: episode {i} never ended")))
             })
             .collect()
     }
@@ -664,7 +665,7 @@ impl Agent {
                 .iter()
                 .map(|&(k, m)| {
                     let mode = self.modes.mode_at(m).ok_or_else(|| {
-                        CoreError::config("modes", format!("no mode at output {m}"))
+                        CoreError::invariant(format!("modes: no mode at output {m}"))
                     })?;
                     Ok(ReasonRequest {
                         slot: due[k].slot,

@@ -57,6 +57,10 @@ pub enum CoreError {
         episode_id: String,
         /// What went wrong.
         problem: String,
+        /// The backend's own error, when it has one (e.g. `adanav_model::ModelError`:
+        /// downcast it to tell a refused request from a server that is down).
+        #[source]
+        source: Option<Box<dyn std::error::Error + Send + Sync>>,
     },
     /// The environment failed.
     #[error("environment failed for episode {episode_id}: {problem}")]
@@ -72,6 +76,14 @@ pub enum CoreError {
         /// What is missing and what to do.
         problem: String,
     },
+    /// Something the code guarantees did not hold: a bug, not a bad input or setting.
+    #[error(
+        "internal error: {what} (a bug in adanav: please report it with the command that gave it)"
+    )]
+    Invariant {
+        /// What did not hold.
+        what: String,
+    },
 }
 
 /// Result with [`CoreError`].
@@ -86,11 +98,33 @@ impl CoreError {
         }
     }
 
+    /// A broken invariant (a bug): what did not hold.
+    pub fn invariant(what: impl Into<String>) -> Self {
+        CoreError::Invariant { what: what.into() }
+    }
+
     /// A configuration error on `field`.
     pub fn config(field: &'static str, problem: impl Into<String>) -> Self {
         CoreError::Config {
             field,
             problem: problem.into(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::CoreError;
+
+    #[test]
+    fn a_broken_invariant_says_it_is_a_bug_and_what_did_not_hold() {
+        let e = CoreError::invariant("act: a request got no output").to_string();
+        assert!(
+            e.contains("a request got no output") && e.contains("a bug"),
+            "{e}"
+        );
+        // Settings errors stay named by their field.
+        let c = CoreError::config("batch", "must be at least 1").to_string();
+        assert!(c.contains("`batch`"), "{c}");
     }
 }

@@ -189,6 +189,7 @@ impl UarBlock {
                         call: "act",
                         episode_id: String::new(),
                         problem: format!("{what} have length {got}, the UAR block expects {want}"),
+                        source: None,
                     });
                 }
             }

@@ -104,6 +104,27 @@ impl ModelError {
             call,
             episode_id: episode_id.to_string(),
             problem: self.to_string(),
+            source: Some(Box::new(self)),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ModelError;
+
+    #[test]
+    fn a_model_error_crossing_into_core_keeps_itself_as_the_source() {
+        let core = ModelError::Tensor("shape mismatch".into()).into_core("act", "ep-3");
+        let text = core.to_string();
+        assert!(
+            text.contains("act") && text.contains("ep-3") && text.contains("shape mismatch"),
+            "{text}"
+        );
+        let source = std::error::Error::source(&core).expect("the model error is kept");
+        match source.downcast_ref::<ModelError>() {
+            Some(ModelError::Tensor(m)) => assert_eq!(m, "shape mismatch"),
+            other => panic!("{other:?}"),
         }
     }
 }

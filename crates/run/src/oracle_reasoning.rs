@@ -462,8 +462,11 @@ impl<B: BorrowMut<EmbeddedModel>> NavModel for OracleReasoner<B> {
             .zip(own)
             .map(|(r, own)| {
                 if own {
-                    return generated.next().ok_or_else(|| {
-                        adanav::CoreError::config("reason", "the model returned too few texts")
+                    return generated.next().ok_or_else(|| adanav::CoreError::Model {
+                        call: "reason",
+                        episode_id: String::new(),
+                        problem: "the model returned fewer texts than it was asked for".into(),
+                        source: None,
                     });
                 }
                 let t0 = std::time::Instant::now();

@@ -375,6 +375,7 @@ impl Flaky {
                 call,
                 episode_id: id.clone(),
                 problem: "connection refused (after 2 retries)".into(),
+                source: None,
             }),
             _ => Ok(()),
         }

@@ -62,7 +62,9 @@ where
             chunk.into_iter().map(|(s, k, t)| (k, (s, t))).unzip();
         let outs = f(batch)?;
         if outs.len() != keys.len() {
-            return Err(adanav::CoreError::config(call, "a request got no output"));
+            return Err(adanav::CoreError::invariant(format!(
+                "{call}: a request got no output"
+            )));
         }
         Ok(keys.into_iter().zip(outs).collect())
     };
@@ -99,7 +101,11 @@ where
         }
     }
     outs.into_iter()
-        .map(|o| o.ok_or_else(|| adanav::CoreError::config(call, "a request got no output")))
+        .map(|o| {
+            o.ok_or_else(|| {
+                adanav::CoreError::invariant(format!("{call}: a request got no output"))
+            })
+        })
         .collect()
 }
 
