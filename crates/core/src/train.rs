@@ -547,10 +547,9 @@ impl BranchBuffer {
     fn push(&mut self, iteration: usize, rollouts: &[Rollout], b: &Branches) -> Result<()> {
         for (&(pos, k, mode), gain) in b.at.iter().zip(&b.gains) {
             let s = rollouts[pos].samples.get(k).ok_or_else(|| {
-                CoreError::config(
-                    "train.branch",
-                    format!("rollout {pos} has no training sample at decision {k}"),
-                )
+                CoreError::invariant(format!(
+                    "train.branch: rollout {pos} has no training sample at decision {k}"
+                ))
             })?;
             self.rows.push(BufferedBranch {
                 iteration,

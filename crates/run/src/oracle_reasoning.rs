@@ -364,10 +364,9 @@ impl OracleSlots {
             .get(slot)
             .and_then(|l| l.as_ref())
             .ok_or_else(|| {
-                adanav::CoreError::config(
-                    "reason",
-                    format!("slot {slot} reasons before any observation"),
-                )
+                adanav::CoreError::invariant(format!(
+                    "reason: slot {slot} reasons before any observation"
+                ))
             })?;
         Ok(at.texts()?.get(mode).to_string())
     }
