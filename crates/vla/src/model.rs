@@ -166,6 +166,29 @@ struct Network<'a> {
     engine: &'a Engine,
 }
 
+/// A network the model owns: its weights (candle: the reference decoder, the identity) and
+/// their host copies for the batched engine.
+#[derive(Debug)]
+struct OwnedNetwork {
+    net: LoadedVla,
+    engine: Engine,
+}
+
+impl OwnedNetwork {
+    fn new(net: LoadedVla) -> Result<OwnedNetwork> {
+        let engine = Engine::new(&net)?;
+        Ok(OwnedNetwork { net, engine })
+    }
+
+    /// The network as a call runs it.
+    fn view(&self) -> Network<'_> {
+        Network {
+            net: &self.net,
+            engine: &self.engine,
+        }
+    }
+}
+
 /// How calls decode: sampling settings, the instruction-span ids (reasoning calls with
 /// spans on), and whether the candle reference decoder runs instead of the engine.
 #[derive(Clone, Copy)]
@@ -179,12 +202,10 @@ struct Decoding {
 #[derive(Debug)]
 pub struct EmbeddedModel {
     counters: CallCounters,
-    net: LoadedVla,
-    /// `net`'s weights for batched inference.
-    engine: Engine,
-    /// The separate reasoner: reasoning calls go to this network (`None`: to `net`).
-    reasoner: Option<LoadedVla>,
-    reasoner_engine: Option<Engine>,
+    /// The action network (it also reasons when there is no separate reasoner).
+    action: OwnedNetwork,
+    /// The separate reasoner: reasoning calls go to this network (`None`: to `action`).
+    reasoner: Option<OwnedNetwork>,
     /// Decode with candle's [`super::vla::Vla::generate_copy`], slot by slot, instead of the
     /// engine (the reference the engine is checked against).
     reference: bool,
@@ -216,13 +237,10 @@ impl EmbeddedModel {
         gen: GenerationConfig,
     ) -> Result<EmbeddedModel> {
         let span_ids = span_tokens(&net);
-        let engine = Engine::new(&net)?;
         Ok(EmbeddedModel {
             counters: CallCounters::default(),
-            net,
-            engine,
+            action: OwnedNetwork::new(net)?,
             reasoner: None,
-            reasoner_engine: None,
             reference: std::env::var("ADANAV_REFERENCE_DECODER").is_ok_and(|v| v == "1"),
             parser,
             gen,
@@ -264,7 +282,7 @@ impl EmbeddedModel {
     /// share the vocabulary (the reasoning memory passes between them as token ids) and the
     /// instruction length.
     pub fn with_reasoner(mut self, reasoner: LoadedVla) -> Result<EmbeddedModel> {
-        let (a, r) = (self.net.vla.config(), reasoner.vla.config());
+        let (a, r) = (self.action.net.vla.config(), reasoner.vla.config());
         let mismatch =
             |field: &'static str, problem: String| Err(ModelError::Config { field, problem });
         if (a.image_width, a.image_height, a.hfov_deg)
@@ -292,21 +310,25 @@ impl EmbeddedModel {
                 ),
             );
         }
-        if !self.net.tokenizer.same_vocabulary(&reasoner.tokenizer) {
+        if !self
+            .action
+            .net
+            .tokenizer
+            .same_vocabulary(&reasoner.tokenizer)
+        {
             return mismatch(
                 "tokenizer",
                 "the reasoner's tokenizer.json differs from the action model's".into(),
             );
         }
         self.span_ids = span_tokens(&reasoner);
-        self.reasoner_engine = Some(Engine::new(&reasoner)?);
-        self.reasoner = Some(reasoner);
+        self.reasoner = Some(OwnedNetwork::new(reasoner)?);
         Ok(self)
     }
 
     /// The separate reasoner, if any.
     pub fn reasoner(&self) -> Option<&LoadedVla> {
-        self.reasoner.as_ref()
+        self.reasoner.as_ref().map(|r| &r.net)
     }
 
     /// What the calls since the last [`EmbeddedModel::reset_call_stats`] cost (tokens read
@@ -324,7 +346,7 @@ impl EmbeddedModel {
     /// image size and field of view.
     pub fn sim_config(&self) -> adanav_model::sim_env::SimEnvConfig {
         adanav_model::sim_env::SimEnvConfig {
-            camera: self.net.vla.config().camera(),
+            camera: self.action.net.vla.config().camera(),
             ..Default::default()
         }
     }
@@ -332,7 +354,7 @@ impl EmbeddedModel {
     /// What this model is, for run identities (`adanav_run::eval_run::run_identity`): the digest
     /// of every weight and of the checkpoint config (architecture, tokenizer size).
     pub fn identity(&self) -> Result<serde_json::Value> {
-        let (weights, config) = net_identity(&self.net)?;
+        let (weights, config) = net_identity(&self.action.net)?;
         let mut id = serde_json::json!({
             "kind": "embedded",
             "weights": weights,
@@ -340,7 +362,7 @@ impl EmbeddedModel {
         });
         // Only a present reasoner enters, so identities of earlier runs are unchanged.
         if let Some(r) = &self.reasoner {
-            let (weights, config) = net_identity(r)?;
+            let (weights, config) = net_identity(&r.net)?;
             id["reasoner"] = serde_json::json!({ "weights": weights, "config": config });
         }
         // Only non-default decoding enters, so identities of earlier runs are unchanged.
@@ -358,7 +380,7 @@ impl EmbeddedModel {
 
     /// The network.
     pub fn net(&self) -> &LoadedVla {
-        &self.net
+        &self.action.net
     }
 
     /// The reasoning memory of a slot as text (mode, text), for tests and reports.
@@ -367,7 +389,7 @@ impl EmbeddedModel {
         let mut out = Vec::new();
         for m in adanav_eval::ReasoningMode::ALL {
             if let Some(ids) = s.memory.get(m) {
-                out.push((m, self.net.tokenizer.decode(ids)?));
+                out.push((m, self.action.net.tokenizer.decode(ids)?));
             }
         }
         Ok(out)
@@ -391,7 +413,7 @@ impl EmbeddedModel {
         self.slot(slot)?
             .executed
             .iter()
-            .map(|ids| self.net.tokenizer.decode(ids))
+            .map(|ids| self.action.net.tokenizer.decode(ids))
             .collect()
     }
 
@@ -400,7 +422,7 @@ impl EmbeddedModel {
     /// teleoperation), so that later reasoning calls read what was done. `None` words
     /// ("stop", no movement) record nothing.
     pub fn set_executed_action(&mut self, slot: usize, text: &str) -> Result<()> {
-        let ids = action_history_ids(&self.net.tokenizer, text)?;
+        let ids = action_history_ids(&self.action.net.tokenizer, text)?;
         self.slot_mut(slot)?.pending = ids;
         Ok(())
     }
@@ -416,8 +438,8 @@ impl EmbeddedModel {
         mode: adanav_eval::ReasoningMode,
         text: &str,
     ) -> Result<u32> {
-        let max = self.net.vla.config().max_reason_tokens;
-        let mut ids = self.net.tokenizer.encode(text)?;
+        let max = self.action.net.vla.config().max_reason_tokens;
+        let mut ids = self.action.net.tokenizer.encode(text)?;
         ids.truncate(max);
         let s = self.slot_mut(slot)?;
         if s.seen.current.is_none() {
@@ -1034,12 +1056,12 @@ impl NavModel for EmbeddedModel {
     type Obs = RgbFrame;
 
     fn feature_dims(&self) -> FeatureDims {
-        let d = self.net.vla.config().d_model;
+        let d = self.action.net.vla.config().d_model;
         FeatureDims { obs: d, instr: d }
     }
 
     fn begin(&mut self, slot: usize, e: &EpisodeStart) -> adanav::Result<()> {
-        let cfg = self.net.vla.config().clone();
+        let cfg = self.action.net.vla.config().clone();
         if slot > self.slots.len() {
             return Err(adanav::CoreError::config(
                 "slot",
@@ -1052,6 +1074,7 @@ impl NavModel for EmbeddedModel {
             ));
         }
         let mut ids = self
+            .action
             .net
             .tokenizer
             .encode(&e.instruction)
@@ -1060,7 +1083,8 @@ impl NavModel for EmbeddedModel {
         let instr_features = if ids.is_empty() {
             vec![0.0; cfg.d_model]
         } else {
-            self.net
+            self.action
+                .net
                 .vla
                 .embed_tokens(&ids)
                 .and_then(|t| Ok(t.mean(0)?.to_vec1::<f32>()?))
@@ -1090,10 +1114,10 @@ impl NavModel for EmbeddedModel {
     }
 
     fn act(&mut self, requests: &[ActRequest<'_, RgbFrame>]) -> adanav::Result<Vec<ActOutput>> {
-        let net = &self.net;
-        let engine = &self.engine;
+        let net = &self.action.net;
+        let engine = &self.action.engine;
         let counters = &self.counters;
-        let reasoner = self.reasoner.as_ref();
+        let reasoner = self.reasoner.as_ref().map(|r| &r.net);
         let gen = self.gen;
         let parser = &self.parser;
         let reference = self.reference;
@@ -1157,10 +1181,11 @@ impl NavModel for EmbeddedModel {
     fn reason(&mut self, requests: &[ReasonRequest]) -> adanav::Result<Vec<ReasonOutput>> {
         // A separate reasoner writes the text; the memory it updates is the slot's, which
         // both networks read.
-        let (net, engine, role) = match (&self.reasoner, &self.reasoner_engine) {
-            (Some(r), Some(e)) => (r, e, Role::Reasoner),
-            _ => (&self.net, &self.engine, Role::Action),
+        let (network, role) = match &self.reasoner {
+            Some(r) => (r.view(), Role::Reasoner),
+            None => (self.action.view(), Role::Action),
         };
+        let net = network.net;
         let counters = &self.counters;
         let gen = self.gen;
         let reference = self.reference;
@@ -1178,7 +1203,7 @@ impl NavModel for EmbeddedModel {
                 spans,
                 reference,
             };
-            let outs = Self::run_calls(Network { net, engine }, counters, dec, &mut items, role)?;
+            let outs = Self::run_calls(network, counters, dec, &mut items, role)?;
             let wall_ms = t0.elapsed().as_secs_f64() * 1e3 / items.len().max(1) as f64;
             items
                 .into_iter()
@@ -1207,9 +1232,9 @@ impl NavModel for EmbeddedModel {
     }
 
     fn observe_all(&mut self, requests: &[ActRequest<'_, RgbFrame>]) -> adanav::Result<()> {
-        let net = &self.net;
-        let engine = &self.engine;
-        let reasoner = self.reasoner.as_ref();
+        let net = &self.action.net;
+        let engine = &self.action.engine;
+        let reasoner = self.reasoner.as_ref().map(|r| &r.net);
         let counters = &self.counters;
         let reference = self.reference;
         let reqs = requests.iter().map(|r| (r.slot, r.obs)).collect();
