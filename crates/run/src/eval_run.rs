@@ -193,7 +193,14 @@ pub const RUN_IDENTITY_VERSION: u64 = 2;
 /// trigger are never continued, or scored, with another's. `limit` and `batch` are not
 /// part of it: a run may be extended or continued with another batch size.
 pub fn run_identity(opts: &EvalOptions) -> Result<serde_json::Value, EvalRunError> {
-    let mut v = identity_common(opts)?;
+    identity_v2(identity_common(opts)?, opts)
+}
+
+/// Version 2 over the shared fields.
+fn identity_v2(
+    mut v: serde_json::Value,
+    opts: &EvalOptions,
+) -> Result<serde_json::Value, EvalRunError> {
     v["version"] = serde_json::json!(RUN_IDENTITY_VERSION);
     v["sim"] = serde_json::to_value(opts.agent.sim).map_err(|e| file_err(&opts.out, e))?;
     Ok(v)
@@ -201,10 +208,9 @@ pub fn run_identity(opts: &EvalOptions) -> Result<serde_json::Value, EvalRunErro
 
 /// The identity as version 1 wrote it (the simulator settings as a debug string): runs
 /// started before version 2 are checked against it on resume.
-fn run_identity_v1(opts: &EvalOptions) -> Result<serde_json::Value, EvalRunError> {
-    let mut v = identity_common(opts)?;
+fn identity_v1(mut v: serde_json::Value, opts: &EvalOptions) -> serde_json::Value {
     v["sim"] = serde_json::json!(format!("{:?}", opts.agent.sim));
-    Ok(v)
+    v
 }
 
 /// The fields every version shares.
@@ -286,7 +292,9 @@ fn check_run_identity(
     mut progress: impl FnMut(&EvalProgress),
 ) -> Result<(), EvalRunError> {
     let path = dir.join(RUN_FILE);
-    let identity = run_identity(opts)?;
+    // The episodes file and the UAR weights are digested once, for either version.
+    let common = identity_common(opts)?;
+    let identity = identity_v2(common.clone(), opts)?;
     if have_records {
         match std::fs::read_to_string(&path) {
             Ok(text) => {
@@ -297,7 +305,7 @@ fn check_run_identity(
                     )
                 })?;
                 let want = match old.get("version").and_then(|v| v.as_u64()) {
-                    None => run_identity_v1(opts)?,
+                    None => identity_v1(common, opts),
                     Some(RUN_IDENTITY_VERSION) => {
                         with_sim_defaults(&mut old);
                         identity
@@ -415,6 +423,9 @@ pub enum EvalRunError {
     },
 }
 
+/// What a front end appends to a failure that rerunning with `--resume` continues.
+pub const RESUME_HINT: &str = " (rerun with --resume to continue)";
+
 impl EvalRunError {
     /// Whether rerunning with `--resume` can continue where this failure stopped: a failed
     /// model call (a server down, a timeout) or record write (a full disk) mid-run. Not a
@@ -427,10 +438,10 @@ impl EvalRunError {
         }
     }
 
-    /// The hint a front end appends to this failure: how to continue, where resuming helps.
+    /// The hint a front end appends to this failure: [`RESUME_HINT`] where resuming helps.
     pub fn resume_hint(&self) -> &'static str {
         if self.resumable() {
-            " (rerun with --resume to continue)"
+            RESUME_HINT
         } else {
             ""
         }

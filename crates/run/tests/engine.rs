@@ -11,27 +11,12 @@ use adanav_vla::{EmbeddedModel, GenerationConfig};
 /// Entropies (nats) of the engine and of candle agree within this; decisions are equal.
 const ENTROPY_TOLERANCE: f64 = 1e-4;
 
-fn checkpoint(name: &str) -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../models")
-        .join(name)
-}
+mod support;
+use support::checkpoint;
 
-/// A generated validation split of `n` episodes in unseen houses.
+/// A generated validation split of `n` episodes in two unseen houses.
 fn val_set(n: usize) -> (tempfile::TempDir, std::path::PathBuf) {
-    use adanav_sim::dataset::{generate_dataset, DatasetConfig};
-    let data = tempfile::tempdir().unwrap();
-    let dcfg = DatasetConfig {
-        train_episodes: 0,
-        val_seen_episodes: 0,
-        val_unseen_episodes: n,
-        train_houses: 0,
-        val_unseen_houses: 2,
-        ..DatasetConfig::default()
-    };
-    generate_dataset(&dcfg, data.path(), &|_| {}).unwrap();
-    let path = data.path().join("r2r/val_unseen/val_unseen.json.gz");
-    (data, path)
+    support::val_set(n, 2)
 }
 
 /// Evaluates `n` episodes of `episodes` with the model in `dir`, reasoning at every step in

@@ -5,6 +5,8 @@
 //! `ENOSPC`. Alone in its test binary because the limit holds for the whole process.
 #![cfg(target_os = "linux")]
 
+mod support;
+
 use adanav::ModeSetKind;
 use adanav_run::eval_run::{
     read_records, run_eval, AgentSpec, EvalOptions, EvalRunError, Reasoning,
@@ -46,20 +48,8 @@ fn sorted_lines(path: &std::path::Path) -> Vec<String> {
 
 #[test]
 fn a_run_whose_writes_fail_names_the_file_and_resumes_to_identical_records() {
-    use adanav_sim::dataset::{generate_dataset, DatasetConfig};
-    let data = tempfile::tempdir().unwrap();
-    let dcfg = DatasetConfig {
-        train_episodes: 0,
-        val_seen_episodes: 0,
-        val_unseen_episodes: 8,
-        train_houses: 0,
-        val_unseen_houses: 2,
-        ..DatasetConfig::default()
-    };
-    generate_dataset(&dcfg, data.path(), &|_| {}).unwrap();
-    let episodes = data.path().join("r2r/val_unseen/val_unseen.json.gz");
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/vla-phase10");
-    let mut model = EmbeddedModel::from_checkpoint(&dir).unwrap();
+    let (_data, episodes) = support::val_set(8, 2);
+    let mut model = EmbeddedModel::from_checkpoint(&support::checkpoint("vla-phase10")).unwrap();
     let mut sim = model.sim_config();
     sim.agent.max_steps = 40;
     let opts = |out: &std::path::Path, resume: bool| EvalOptions {

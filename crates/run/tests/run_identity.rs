@@ -3,6 +3,8 @@
 //! (missing from the file) counts as its default; a changed setting is refused by name; a
 //! file from a newer version is refused with what to do.
 
+mod support;
+
 use adanav::ModeSetKind;
 use adanav_model::SimEnvConfig;
 use adanav_run::eval_run::{
@@ -13,20 +15,8 @@ use adanav_vla::EmbeddedModel;
 
 #[test]
 fn old_identities_resume_new_defaults_are_accepted_and_changes_are_refused() {
-    use adanav_sim::dataset::{generate_dataset, DatasetConfig};
-    let data = tempfile::tempdir().unwrap();
-    let dcfg = DatasetConfig {
-        train_episodes: 0,
-        val_seen_episodes: 0,
-        val_unseen_episodes: 3,
-        train_houses: 0,
-        val_unseen_houses: 1,
-        ..DatasetConfig::default()
-    };
-    generate_dataset(&dcfg, data.path(), &|_| {}).unwrap();
-    let episodes = data.path().join("r2r/val_unseen/val_unseen.json.gz");
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/vla-phase10");
-    let mut model = EmbeddedModel::from_checkpoint(&dir).unwrap();
+    let (_data, episodes) = support::val_set(3, 1);
+    let mut model = EmbeddedModel::from_checkpoint(&support::checkpoint("vla-phase10")).unwrap();
     let mut sim = model.sim_config();
     sim.agent.max_steps = 8;
     let out = tempfile::tempdir().unwrap();

@@ -1030,21 +1030,25 @@ pub(crate) fn argmax(v: &[f32]) -> u32 {
     best as u32
 }
 
-fn sample(logits: &[f32], temperature: f64, rng: &mut ChaCha8Rng) -> u32 {
-    let m = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max) as f64;
+/// A token drawn from `softmax(logits / temperature)` (entries at -inf are never drawn): a
+/// slot's temperature decoding and the self-taught texts' samples.
+pub(crate) fn sample(logits: &[f32], temperature: f64, rng: &mut ChaCha8Rng) -> u32 {
+    let m = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64;
     let w: Vec<f64> = logits
         .iter()
         .map(|&l| ((l as f64 - m) / temperature).exp())
         .collect();
     let total: f64 = w.iter().sum();
     let mut u = rng.random::<f64>() * total;
-    for (i, x) in w.iter().enumerate() {
-        u -= x;
-        if u <= 0.0 {
+    for (i, &x) in w.iter().enumerate() {
+        // A masked entry (-inf, weight 0) is never drawn, even for u = 0.
+        if x > 0.0 && u < x {
             return i as u32;
         }
+        u -= x;
     }
-    (w.len() - 1) as u32
+    // Rounding left `u` past the end: the last drawable token.
+    w.iter().rposition(|&x| x > 0.0).unwrap_or(0) as u32
 }
 
 thread_local! {

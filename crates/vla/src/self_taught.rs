@@ -18,11 +18,11 @@
 //! bit for bit.
 
 use adanav_eval::ReasoningMode;
-use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::checkpoint::LoadedVla;
+use super::model::sample;
 use super::prompt::{build_prompt, FrameRef, Memory, Task, INSTRUCTION_START};
 use super::span::SpanConstraint;
 use super::vision::FrameTokens;
@@ -155,25 +155,6 @@ fn log_prob(logits: &[f32], id: u32) -> f64 {
         .map_or(f64::NEG_INFINITY, |&l| l as f64 - m - z.ln())
 }
 
-/// A token drawn from `softmax(logits / temperature)` (entries at -inf are never drawn).
-fn sample_token(logits: &[f32], temperature: f64, rng: &mut ChaCha8Rng) -> u32 {
-    let m = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64;
-    let w: Vec<f64> = logits
-        .iter()
-        .map(|&l| ((l as f64 - m) / temperature).exp())
-        .collect();
-    let total: f64 = w.iter().sum();
-    let mut u = rng.random::<f64>() * total;
-    for (i, &x) in w.iter().enumerate() {
-        if x > 0.0 && u < x {
-            return i as u32;
-        }
-        u -= x;
-    }
-    // Rounding left `u` past the end: the last drawable token.
-    w.iter().rposition(|&x| x > 0.0).unwrap_or(0) as u32
-}
-
 /// Summed log-likelihood of the expert's action texts (with their end token) at `checks`,
 /// the action head reading `text` as its memory of `mode` (teacher forced, no gradient).
 pub fn usefulness(
@@ -241,7 +222,7 @@ pub fn self_taught_pass(
             let mut span = spans.map(|(t, e)| SpanConstraint::new(&ex.instruction, t, e));
             let mut pick = |logits: &[f32]| -> u32 {
                 let masked = span.as_ref().and_then(|c| c.masked(logits));
-                let t = sample_token(masked.as_deref().unwrap_or(logits), cfg.temperature, rng);
+                let t = sample(masked.as_deref().unwrap_or(logits), cfg.temperature, rng);
                 if let Some(c) = span.as_mut() {
                     c.advance(t);
                 }
@@ -299,7 +280,7 @@ mod tests {
         let n = 20_000;
         let mut counts = [0usize; 3];
         for _ in 0..n {
-            counts[sample_token(&logits, 1.0, &mut rng) as usize] += 1;
+            counts[sample(&logits, 1.0, &mut rng) as usize] += 1;
         }
         assert_eq!(counts[2], 0, "a masked token was drawn");
         let p1 = counts[1] as f64 / n as f64;
@@ -307,7 +288,7 @@ mod tests {
         // A low temperature sharpens towards the argmax.
         let mut counts = [0usize; 3];
         for _ in 0..2_000 {
-            counts[sample_token(&logits, 0.05, &mut rng) as usize] += 1;
+            counts[sample(&logits, 0.05, &mut rng) as usize] += 1;
         }
         assert!(counts[1] > 1_990, "{counts:?}");
     }
