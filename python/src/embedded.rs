@@ -5,7 +5,6 @@
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
-use adanav_model::parse::ParserConfig;
 use adanav_run::eval_run::{run_eval, run_eval_in, AgentSpec, EvalOptions, StepThroughput};
 use adanav_run::oracle_reasoning::{OracleEnvSource, OracleReasoner, ReasoningText};
 use adanav_vla::EmbeddedModel;
@@ -123,22 +122,17 @@ fn evaluate_embedded(
         calibration.as_deref(),
         crate::policy::modes_named(modes)?,
     )?;
+    let agent = AgentSpec {
+        seed,
+        sim: model.sim_config(),
+        ..AgentSpec::new(reasoning, modes, policy)
+    };
     let opts = EvalOptions {
-        episodes,
         gt,
-        out: out.clone(),
-        agent: AgentSpec {
-            reasoning,
-            modes,
-            seed,
-            parse_fallback: ParserConfig::default().fallback.action(),
-            sim: model.sim_config(),
-            policy,
-        },
         limit,
         batch,
         resume,
-        model_id: model.identity().map_err(err)?,
+        ..EvalOptions::new(episodes, out.clone(), agent, model.identity().map_err(err)?)
     };
     let progress = |p: &adanav_run::eval_run::EvalProgress| eprintln!("{p}");
     let summary = match text {

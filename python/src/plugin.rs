@@ -741,23 +741,18 @@ fn evaluate_plugin(
     )?;
     let model_id: serde_json::Value =
         serde_json::from_str(model_id).map_err(|e| err(format!("model_id: not JSON: {e}")))?;
+    let agent = AgentSpec {
+        seed,
+        sim,
+        ..AgentSpec::new(reasoning, modes, policy)
+    };
     let opts = EvalOptions {
-        episodes,
         gt,
-        out,
-        agent: AgentSpec {
-            reasoning,
-            modes,
-            seed,
-            parse_fallback: ParserConfig::default().fallback.action(),
-            sim,
-            policy,
-            // The oracle's runs are marked, so their records never pass for the model's.
-        },
         limit,
         batch,
         resume,
-        model_id: text.mark_model_id(model_id),
+        // The oracle's runs are marked, so their records never pass for the model's.
+        ..EvalOptions::new(episodes, out, agent, text.mark_model_id(model_id))
     };
     let progress = |p: &adanav_run::eval_run::EvalProgress| eprintln!("{p}");
     if let ReasoningText::Oracle { corrupt } = text {

@@ -62,6 +62,16 @@ pub enum CoreError {
         #[source]
         source: Option<Box<dyn std::error::Error + Send + Sync>>,
     },
+    /// A call to the model broke the `NavModel` contract (a slot out of range or named
+    /// twice in one call, an episode begun out of slot order): a fault of the calling loop,
+    /// not of the model or of a setting.
+    #[error("model call `{call}` is malformed: {problem}")]
+    Request {
+        /// Which call: `begin`, `act`, `reason` or `end`.
+        call: &'static str,
+        /// What the request got wrong.
+        problem: String,
+    },
     /// The environment failed.
     #[error("environment failed for episode {episode_id}: {problem}")]
     Env {

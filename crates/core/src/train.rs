@@ -237,8 +237,8 @@ pub fn train_with(
             if let Some(dir) = opts.run_dir {
                 check_same_config(dir, &r.meta.config, cfg)?;
             }
-            if let Some(t) = &r.state {
-                buffer = BranchBuffer::from_tensors(t, dims)?;
+            if let (Some(t), Some(dir), Some(f)) = (&r.state, opts.run_dir, &r.meta.state_file) {
+                buffer = BranchBuffer::from_tensors(t, dims, &dir.join(f))?;
             }
             (r.uar, r.opt, r.meta.iterations_done)
         }
@@ -516,10 +516,10 @@ fn check_came_back(what: &str, got: usize, jobs: usize) -> Result<()> {
     if got == jobs {
         return Ok(());
     }
-    Err(CoreError::config(
-        "train.rollouts",
-        format!("{got} {what} came back for {jobs} jobs"),
-    ))
+    // The rollout function is the caller's: a wrong count breaks its documented contract.
+    Err(CoreError::invariant(format!(
+        "the rollout function returned {got} {what} for {jobs} jobs (one per job, in order)"
+    )))
 }
 
 /// One branched decision kept for the regression: its inputs, the reasoning output taken
@@ -601,25 +601,30 @@ impl BranchBuffer {
         .collect())
     }
 
-    fn from_tensors(t: &std::collections::HashMap<String, Tensor>, d: UarDims) -> Result<Self> {
+    /// The buffer saved in the state file `path` (named in every error).
+    fn from_tensors(
+        t: &std::collections::HashMap<String, Tensor>,
+        d: UarDims,
+        path: &std::path::Path,
+    ) -> Result<Self> {
+        let bad = |problem: String| CoreError::Checkpoint {
+            path: path.to_path_buf(),
+            problem,
+        };
         let get = |k: &str| {
             t.get(&format!("branch_buffer.{k}")).ok_or_else(|| {
-                CoreError::config(
-                    "checkpoint",
-                    format!("the state file lacks branch_buffer.{k}; start a new run"),
-                )
+                bad(format!(
+                    "the state file lacks branch_buffer.{k}; start a new run"
+                ))
             })
         };
         let rows2 = |k: &str, w: usize| -> Result<Vec<Vec<f32>>> {
             let x = get(k)?;
             if x.dims().len() != 2 || x.dims()[1] != w {
-                return Err(CoreError::config(
-                    "checkpoint",
-                    format!(
-                        "branch_buffer.{k} has shape {:?}, expected [n, {w}]",
-                        x.dims()
-                    ),
-                ));
+                return Err(bad(format!(
+                    "branch_buffer.{k} has shape {:?}, expected [n, {w}]",
+                    x.dims()
+                )));
             }
             Ok(x.to_vec2::<f32>()?)
         };
@@ -635,10 +640,7 @@ impl BranchBuffer {
             .iter()
             .any(|&m| m != n)
         {
-            return Err(CoreError::config(
-                "checkpoint",
-                "branch_buffer tensors disagree in length",
-            ));
+            return Err(bad("branch_buffer tensors disagree in length".into()));
         }
         let rows = (0..n)
             .map(|k| BufferedBranch {

@@ -736,6 +736,24 @@ pub struct AgentSpec {
     pub seed: u64,
 }
 
+impl AgentSpec {
+    /// The agent of `reasoning` (or, when given, the lambda-based `policy`) over `modes`,
+    /// on the default simulator settings, stopping on an unparsable action text (the
+    /// parser's default fallback), root seed 0; set the other fields by struct update.
+    pub fn new(reasoning: Reasoning, modes: ModeSetKind, policy: Option<LearnedPolicy>) -> Self {
+        AgentSpec {
+            reasoning,
+            modes,
+            policy,
+            sim: SimEnvConfig::default(),
+            parse_fallback: adanav_model::parse::ParserConfig::default()
+                .fallback
+                .action(),
+            seed: 0,
+        }
+    }
+}
+
 /// The trigger of a heuristic `reasoning` or, when given, a lambda-based `policy`, with
 /// the policy's UAR block and prior: how every evaluation (the CLI's, the server's, the
 /// Python step-by-step trigger) builds it.

@@ -803,7 +803,7 @@ fn own_memory_pass(
     };
     let special = *net.tokenizer.special();
     let max = net.vla.config().max_reason_tokens;
-    let spans = super::model::span_tokens(net);
+    let spans = super::decode::span_tokens(net);
     // Per action example: its memory with every own text so far.
     let mut rebuilt: Vec<(usize, Memory, &OwnText)> = Vec::new();
     let mut differ = 0;
@@ -812,7 +812,7 @@ fn own_memory_pass(
         let mut span = spans.map(|(t, e)| SpanConstraint::new(instruction, t, e));
         let mut pick = |logits: &[f32]| -> u32 {
             let masked = span.as_ref().and_then(|c| c.masked(logits));
-            let t = super::model::argmax(masked.as_deref().unwrap_or(logits));
+            let t = super::decode::argmax(masked.as_deref().unwrap_or(logits));
             if let Some(c) = span.as_mut() {
                 c.advance(t);
             }

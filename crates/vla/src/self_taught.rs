@@ -22,7 +22,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::checkpoint::LoadedVla;
-use super::model::sample;
+use super::decode::sample;
 use super::prompt::{build_prompt, FrameRef, Memory, Task, INSTRUCTION_START};
 use super::span::SpanConstraint;
 use super::vision::FrameTokens;
@@ -212,7 +212,7 @@ pub fn self_taught_pass(
     };
     let eos = net.tokenizer.special().eos;
     let max = net.vla.config().max_reason_tokens;
-    let spans = super::model::span_tokens(net);
+    let spans = super::decode::span_tokens(net);
     let mut out = Vec::with_capacity(examples.len());
     for ex in examples {
         let oracle_score = usefulness(net, ex, &ex.oracle, &frames)?;

@@ -39,14 +39,17 @@ where
         .map(|(k, (slot, t))| (slot, k, t))
         .collect();
     order.sort_by_key(|o| o.0);
-    if order.windows(2).any(|w| w[0].0 == w[1].0) {
-        return Err(adanav::CoreError::config(
+    if let Some(w) = order.windows(2).find(|w| w[0].0 == w[1].0) {
+        return Err(adanav::CoreError::Request {
             call,
-            "a slot was requested twice in one call",
-        ));
+            problem: format!("slot {} was requested twice in one call", w[0].0),
+        });
     }
     if let Some(o) = order.iter().find(|o| o.0 >= slots.len()) {
-        return Err(adanav::CoreError::config(call, format!("no slot {}", o.0)));
+        return Err(adanav::CoreError::Request {
+            call,
+            problem: format!("no slot {} ({} slots are in use)", o.0, slots.len()),
+        });
     }
     let mut work = Vec::with_capacity(n);
     let mut it = order.into_iter().peekable();
@@ -128,4 +131,39 @@ pub fn configure_inference_threads() {
             .build_global();
         std::env::set_var("RAYON_NUM_THREADS", "1");
     });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::run_slot_batches;
+
+    fn run(requests: Vec<(usize, u32)>) -> adanav::Result<Vec<u32>> {
+        let mut slots = vec![0u32; 3];
+        run_slot_batches(&mut slots, requests, "act", |batch| {
+            Ok(batch.into_iter().map(|(s, t)| *s + t).collect())
+        })
+    }
+
+    #[test]
+    fn outputs_come_back_in_request_order() {
+        assert_eq!(
+            run(vec![(2, 20), (0, 1), (1, 10)]).unwrap(),
+            vec![20, 1, 10]
+        );
+    }
+
+    #[test]
+    fn a_slot_named_twice_or_out_of_range_is_a_malformed_request_naming_it() {
+        for (requests, want) in [
+            (vec![(1, 0), (1, 0)], "slot 1 was requested twice"),
+            (vec![(0, 0), (5, 0)], "no slot 5 (3 slots are in use)"),
+        ] {
+            let e = run(requests).unwrap_err();
+            assert!(
+                matches!(e, adanav::CoreError::Request { call: "act", .. }),
+                "{e:?}"
+            );
+            assert!(e.to_string().contains(want), "{e}");
+        }
+    }
 }

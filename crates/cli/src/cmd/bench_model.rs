@@ -22,7 +22,6 @@ use std::path::PathBuf;
 use anyhow::Context;
 use serde::Serialize;
 
-use adanav_model::ParserConfig;
 use adanav_run::eval_run::{
     read_records, run_eval, AgentSpec, EvalOptions, Reasoning, StepThroughput,
 };
@@ -298,22 +297,19 @@ fn measure(
         name: rname,
     } = *run;
     let tmp = tempfile::tempdir().context("creating a temporary directory")?;
+    let agent = AgentSpec {
+        sim: model.sim_config(),
+        ..AgentSpec::new(reasoning, args.model.modes(true), None)
+    };
     let opts = EvalOptions {
-        episodes: args.episodes.clone(),
-        gt: None,
-        out: tmp.path().to_path_buf(),
-        agent: AgentSpec {
-            reasoning,
-            modes: args.model.modes(true),
-            seed: 0,
-            parse_fallback: ParserConfig::default().fallback.action(),
-            sim: model.sim_config(),
-            policy: None,
-        },
         limit: Some(args.episodes_per_run),
         batch,
-        resume: false,
-        model_id: serde_json::Value::Null,
+        ..EvalOptions::new(
+            args.episodes.clone(),
+            tmp.path().to_path_buf(),
+            agent,
+            serde_json::Value::Null,
+        )
     };
     model.reset_call_stats();
     let summary = run_eval(model, &opts, |_| {})

@@ -286,22 +286,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let _lock = crate::lock::DirLock::acquire(&args.out)?;
     let embedded = matches!(args.model, ModelArg::Embedded);
     let (reasoning, policy, modes) = args.trigger.resolve(args.choice.modes(embedded))?;
+    let agent = AgentSpec {
+        seed: args.seed,
+        ..AgentSpec::new(reasoning, modes, policy)
+    };
     let mut opts = EvalOptions {
-        episodes: episodes.clone(),
         gt: args.gt.clone(),
-        out: args.out.clone(),
-        agent: AgentSpec {
-            reasoning,
-            modes,
-            seed: args.seed,
-            parse_fallback: adanav_sim::Action::Stop,
-            sim: Default::default(),
-            policy,
-        },
         limit: args.limit,
         batch: args.batch,
         resume: args.resume,
-        model_id: serde_json::Value::Null,
+        ..EvalOptions::new(
+            episodes.clone(),
+            args.out.clone(),
+            agent,
+            serde_json::Value::Null,
+        )
     };
     if let ModelArg::Embedded = args.model {
         let mut model = crate::default_model::load(&args.choice.checkpoint())?;

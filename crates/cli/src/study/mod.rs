@@ -32,7 +32,7 @@ use adanav::{
     TrainConfig, TrainOptions, TriggerKind,
 };
 use adanav_eval::EpisodeRecord;
-use adanav_model::{ParserConfig, SimEnvSource};
+use adanav_model::SimEnvSource;
 use adanav_run::budget::{calibrate_threshold, BudgetPoint};
 use adanav_run::eval_run::{
     read_records, run_eval_in, AgentSpec, EvalOptions, EvalProgress, LearnedPolicy, Reasoning,
@@ -638,22 +638,16 @@ impl Study {
         let t = Instant::now();
         let b = bar(limit as u64, name);
         b.set_position(have as u64);
+        let agent = AgentSpec {
+            seed: self.cfg.seed,
+            sim: self.sim_config(),
+            ..AgentSpec::new(reasoning, modes, policy)
+        };
         let opts = EvalOptions {
-            episodes: episodes.to_path_buf(),
-            gt: None,
-            out: out.clone(),
-            agent: AgentSpec {
-                reasoning,
-                modes,
-                seed: self.cfg.seed,
-                parse_fallback: ParserConfig::default().fallback.action(),
-                sim: self.sim_config(),
-                policy,
-            },
             limit: Some(limit),
             batch: self.cfg.batch,
             resume: true,
-            model_id: self.model_id()?,
+            ..EvalOptions::new(episodes.to_path_buf(), out.clone(), agent, self.model_id()?)
         };
         let progress = |p: &EvalProgress| {
             if let EvalProgress::Episodes { done, .. } = p {
@@ -740,12 +734,9 @@ impl Study {
             .episodes;
         eps.truncate(episodes);
         let spec = AgentSpec {
-            reasoning: Reasoning::None,
-            modes,
-            policy: Some(policy.clone()),
             sim: self.sim_config(),
-            parse_fallback: ParserConfig::default().fallback.action(),
             seed: self.cfg.seed,
+            ..AgentSpec::new(Reasoning::None, modes, Some(policy.clone()))
         };
         let (sim, batch) = (self.sim_config(), self.cfg.batch);
         let t = Instant::now();
