@@ -11,11 +11,6 @@ if [ ! -x "$venv/bin/python" ]; then
     "$python" -m venv "$venv"
 fi
 "$venv/bin/python" -m pip install --quiet --upgrade pip
-# The extension is built in cargo's dev profile (dependencies optimised, the workspace at
-# opt-level 1, as the tests build): it reuses what `cargo test --workspace` compiled instead
-# of compiling every crate again in release. Set MATURIN_PEP517_ARGS (e.g. to --release) for
-# another build.
-export MATURIN_PEP517_ARGS="${MATURIN_PEP517_ARGS---profile dev}"
 "$venv/bin/python" -m pip install --quiet "./python[test,ray]"
 # From the repository root, not python/: there `import adanav` (and Ray's workers, which
 # add the driver's directory to their path) would find the sources without the extension.

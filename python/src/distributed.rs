@@ -82,10 +82,9 @@ fn train_distributed(
         max_iterations_this_call,
     };
     let outcome = adanav::train_with(dims, num_episodes, &cfg, opts, |agent, jobs| {
-        let uar = agent
-            .uar
-            .as_ref()
-            .ok_or_else(|| adanav::CoreError::config("train", "no UAR block"))?;
+        let uar = agent.uar.as_ref().ok_or_else(|| {
+            adanav::CoreError::invariant("a training agent without its UAR block")
+        })?;
         let bytes = uar_bytes(uar)?;
         let texts: Vec<String> = rollout_fn
             .bind(py)

@@ -5,8 +5,8 @@
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
-use adanav_run::eval_run::{run_eval, run_eval_in, AgentSpec, EvalOptions, StepThroughput};
 use adanav_run::oracle_reasoning::{OracleEnvSource, OracleReasoner, ReasoningText};
+use adanav_run::{run_eval, run_eval_in, AgentSpec, EvalOptions, StepThroughput};
 use adanav_vla::EmbeddedModel;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -134,7 +134,7 @@ fn evaluate_embedded(
         resume,
         ..EvalOptions::new(episodes, out.clone(), agent, model.identity().map_err(err)?)
     };
-    let progress = |p: &adanav_run::eval_run::EvalProgress| eprintln!("{p}");
+    let progress = |p: &adanav_run::EvalProgress| eprintln!("{p}");
     let summary = match text {
         ReasoningText::Model => py.allow_threads(|| run_eval(&mut model, &opts, progress)),
         ReasoningText::Oracle { corrupt } => {
@@ -149,7 +149,7 @@ fn evaluate_embedded(
         }
     }
     .map_err(err)?;
-    let records = adanav_run::eval_run::read_records(&out.join("records.jsonl")).map_err(err)?;
+    let records = adanav_run::read_records(&out.join("records.jsonl")).map_err(err)?;
     let mut t = StepThroughput::from_records(&records, summary.wall_s);
     t.slot_occupancy = Some(summary.slot_occupancy);
     let metrics = match &summary.report {

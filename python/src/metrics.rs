@@ -141,14 +141,14 @@ fn score_records(
     records: PathBuf,
     out: Option<PathBuf>,
 ) -> PyResult<String> {
-    let recs = adanav_run::eval_run::read_records(&records).map_err(err)?;
+    let recs = adanav_run::read_records(&records).map_err(err)?;
     let (mut e, g) = read_inputs(&episodes, &gt)?;
     let have: std::collections::HashSet<&str> =
         recs.iter().map(|r| r.episode_id.as_str()).collect();
     // Like `adanav eval`: the episodes with a record (a --limit run scores its selection).
     e.episodes
         .retain(|ep| have.contains(ep.episode_id.0.as_str()));
-    let traj = adanav_run::eval_run::record_trajectories(&recs);
+    let traj = adanav_run::record_trajectories(&recs);
     let report = py
         .allow_threads(|| adanav_eval::score(&e, &g, &traj, &ScoreConfig::default()))
         .map_err(|x| err(format!("scoring {}: {x}", records.display())))?;

@@ -20,11 +20,11 @@ use adanav::{
 use adanav_model::features::{instr_features, obs_features};
 use adanav_model::parse::{parse_action, ParserConfig};
 use adanav_model::sim_env::{SimEnv, SimEnvConfig, SimEnvSource};
-use adanav_run::eval_run::{run_eval_in, AgentSpec, EvalOptions, EvalSummary};
 use adanav_run::oracle_reasoning::{
     OracleAt, OracleEnv, OracleEnvSource, OracleObs, OracleSlots, ReasoningText,
     REASONING_TEXT_FILE,
 };
+use adanav_run::{run_eval_in, AgentSpec, EvalOptions, EvalSummary};
 use adanav_sim::{Action, Episode, Pose};
 use numpy::{PyReadonlyArray3, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
@@ -515,9 +515,12 @@ impl NavModel for PyOracleModel {
             .map(|r| {
                 if self.slots.own(r.slot) {
                     let mut out = self.inner.reason(std::slice::from_ref(r))?;
-                    return out
-                        .pop()
-                        .ok_or_else(|| CoreError::config("reason", "the model returned no text"));
+                    return out.pop().ok_or_else(|| CoreError::Model {
+                        call: "reason",
+                        episode_id: String::new(),
+                        problem: format!("the model returned no text for slot {}", r.slot),
+                        source: None,
+                    });
                 }
                 let t0 = Instant::now();
                 let text = self.slots.text(r.slot, r.mode)?;
@@ -754,7 +757,7 @@ fn evaluate_plugin(
         // The oracle's runs are marked, so their records never pass for the model's.
         ..EvalOptions::new(episodes, out, agent, text.mark_model_id(model_id))
     };
-    let progress = |p: &adanav_run::eval_run::EvalProgress| eprintln!("{p}");
+    let progress = |p: &adanav_run::EvalProgress| eprintln!("{p}");
     if let ReasoningText::Oracle { corrupt } = text {
         let mut oracle = PyOracleModel {
             inner: model,
@@ -925,8 +928,7 @@ impl Trigger {
         )?;
         let modes = ModeSet::from_kind(&kind).map_err(err)?;
         // As run_eval builds it.
-        let (trigger, uar, prior) =
-            adanav_run::eval_run::build_trigger(r, policy.as_ref()).map_err(err)?;
+        let (trigger, uar, prior) = adanav_run::build_trigger(r, policy.as_ref()).map_err(err)?;
         // The history features the block was trained with.
         let history_cfg = policy
             .as_ref()

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use adanav::{Calibration, ModeSetKind, PriorConfig, TriggerKind};
 use adanav_eval::ReasoningMode;
-use adanav_run::eval_run::{LearnedPolicy, Reasoning};
+use adanav_run::{LearnedPolicy, Reasoning};
 use pyo3::prelude::*;
 
 use crate::err;

@@ -55,7 +55,7 @@ pub fn parse_reasoning_text(s: &str) -> Result<ReasoningText, String> {
 /// hint: rerunning it would be refused again).
 pub fn resume_hint(state: &std::path::Path, resumed: bool, progressed: bool) -> &'static str {
     if state.is_file() && (!resumed || progressed) {
-        adanav_run::eval_run::RESUME_HINT
+        adanav_run::RESUME_HINT
     } else {
         ""
     }

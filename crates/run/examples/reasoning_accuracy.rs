@@ -18,7 +18,7 @@ use std::error::Error;
 use std::path::PathBuf;
 
 use adanav_eval::ReasoningMode;
-use adanav_run::eval_run::read_records;
+use adanav_run::read_records;
 use adanav_sim::config::AgentConfig;
 use adanav_sim::housegen::HouseConfig;
 use adanav_sim::Pose;

@@ -14,7 +14,8 @@ use serde::{Deserialize, Serialize};
 
 use adanav::{EnvSource, NavEnv, NavModel};
 
-use crate::eval_run::{AgentSpec, EvalRunError};
+use crate::agent_spec::AgentSpec;
+use crate::error::EvalRunError;
 
 /// Half-width of the searched threshold logits.
 const LOGIT_RANGE: f64 = 16.0;

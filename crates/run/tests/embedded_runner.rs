@@ -13,8 +13,8 @@ use adanav_vla::vision::test_frame;
 #[test]
 fn oracle_reasoning_puts_the_oracle_text_of_the_pose_in_context() {
     use adanav::ModeSetKind;
-    use adanav_run::eval_run::{read_records, run_eval_in, AgentSpec, EvalOptions, Reasoning};
     use adanav_run::oracle_reasoning::{OracleEnvSource, OracleReasoner};
+    use adanav_run::{read_records, run_eval_in, AgentSpec, EvalOptions, Reasoning};
     use adanav_sim::config::AgentConfig;
     use adanav_sim::housegen::HouseConfig;
     use adanav_sim::{Action, Pose};
@@ -136,7 +136,7 @@ fn oracle_reasoning_puts_the_oracle_text_of_the_pose_in_context() {
 fn a_budget_threshold_gives_the_asked_rate_on_its_calibration_episodes() {
     use adanav_model::SimEnvSource;
     use adanav_run::budget::{calibrate_threshold, calls_per_episode, PROBES};
-    use adanav_run::eval_run::{AgentSpec, LearnedPolicy, Reasoning};
+    use adanav_run::{AgentSpec, LearnedPolicy, Reasoning};
     let data = train_set(6);
     let episodes = adanav_sim::read_episodes(&data.path().join("r2r/train/train.json.gz"))
         .unwrap()
@@ -151,7 +151,7 @@ fn a_budget_threshold_gives_the_asked_rate_on_its_calibration_episodes() {
     // median of the per-episode maxima of H_score, so that the decisions' reasoning mass
     // spreads over (0, 1).
     let out = tempfile::tempdir().unwrap();
-    let opts = adanav_run::eval_run::EvalOptions {
+    let opts = adanav_run::EvalOptions {
         episodes: data.path().join("r2r/train/train.json.gz"),
         gt: None,
         out: out.path().to_path_buf(),
@@ -168,8 +168,8 @@ fn a_budget_threshold_gives_the_asked_rate_on_its_calibration_episodes() {
         resume: false,
         model_id: serde_json::Value::Null,
     };
-    adanav_run::eval_run::run_eval(&mut model, &opts, |_| {}).unwrap();
-    let records = adanav_run::eval_run::read_records(&out.path().join("records.jsonl")).unwrap();
+    adanav_run::run_eval(&mut model, &opts, |_| {}).unwrap();
+    let records = adanav_run::read_records(&out.path().join("records.jsonl")).unwrap();
     let cal = adanav::calibrate_tau0(&records, 50.0, adanav::CalibrationStatistic::HScore).unwrap();
     let prior = cal.apply(adanav::PriorConfig::in_spreads());
     let spec = AgentSpec {

@@ -4,7 +4,7 @@
 
 use adanav::ModeSetKind;
 use adanav_eval::EpisodeRecord;
-use adanav_run::eval_run::{read_records, run_eval, AgentSpec, EvalOptions, Reasoning};
+use adanav_run::{read_records, run_eval, AgentSpec, EvalOptions, Reasoning};
 use adanav_sim::Action;
 use adanav_vla::{EmbeddedModel, GenerationConfig};
 

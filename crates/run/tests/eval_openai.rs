@@ -11,7 +11,7 @@ use std::sync::Mutex;
 use adanav::ModeSetKind;
 use adanav_model::parse::Fallback;
 use adanav_model::{OpenAiConfig, OpenAiModel, SimEnvConfig};
-use adanav_run::eval_run::{read_records, run_eval, AgentSpec, EvalOptions, Reasoning, Throughput};
+use adanav_run::{read_records, run_eval, AgentSpec, EvalOptions, Reasoning, Throughput};
 use adanav_sim::dataset::{generate_dataset, DatasetConfig};
 use adanav_sim::Action;
 use common::*;

@@ -8,9 +8,7 @@
 mod support;
 
 use adanav::ModeSetKind;
-use adanav_run::eval_run::{
-    read_records, run_eval, AgentSpec, EvalOptions, EvalRunError, Reasoning,
-};
+use adanav_run::{read_records, run_eval, AgentSpec, EvalOptions, EvalRunError, Reasoning};
 use adanav_sim::Action;
 use adanav_vla::EmbeddedModel;
 

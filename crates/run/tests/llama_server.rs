@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use adanav::{action_entropy, ActRequest, EntropyBound, EpisodeStart, NavModel};
 use adanav_model::{OpenAiConfig, OpenAiModel, RgbFrame, SimEnvConfig};
-use adanav_run::eval_run::{run_eval, AgentSpec, EvalOptions, Reasoning, Throughput};
+use adanav_run::{run_eval, AgentSpec, EvalOptions, Reasoning, Throughput};
 use adanav_sim::dataset::{generate_dataset, DatasetConfig};
 use adanav_sim::Action;
 

@@ -7,9 +7,7 @@ mod support;
 
 use adanav::ModeSetKind;
 use adanav_model::SimEnvConfig;
-use adanav_run::eval_run::{
-    run_eval, AgentSpec, EvalOptions, Reasoning, RUN_FILE, RUN_IDENTITY_VERSION,
-};
+use adanav_run::{run_eval, AgentSpec, EvalOptions, Reasoning, RUN_FILE, RUN_IDENTITY_VERSION};
 use adanav_sim::Action;
 use adanav_vla::EmbeddedModel;
 

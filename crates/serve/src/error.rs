@@ -115,7 +115,7 @@ pub enum ServeError {
     Core(#[from] adanav::CoreError),
     /// An evaluation-side step (records, scoring) failed.
     #[error(transparent)]
-    Eval(#[from] adanav_run::eval_run::EvalRunError),
+    Eval(#[from] adanav_run::EvalRunError),
 }
 
 /// Result with [`ServeError`].

@@ -5,7 +5,7 @@
 mod common;
 
 use adanav_eval::EpisodeRecord;
-use adanav_run::eval_run::{read_records, run_eval, AgentSpec, EvalOptions, Reasoning};
+use adanav_run::{read_records, run_eval, AgentSpec, EvalOptions, Reasoning};
 use adanav_serve::sim_robot::{run_sim_robots, FrameCodec};
 
 fn untimed(mut r: EpisodeRecord) -> EpisodeRecord {

@@ -9,7 +9,7 @@ mod common;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use adanav_run::eval_run::Reasoning;
+use adanav_run::Reasoning;
 use adanav_serve::frame::encode_jpeg;
 use adanav_serve::robot::{run_robot, RobotConfig, RobotEnd};
 use base64::Engine as _;

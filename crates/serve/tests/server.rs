@@ -13,7 +13,7 @@ use adanav::{
     ReasonRequest,
 };
 use adanav_model::RgbFrame;
-use adanav_run::eval_run::Reasoning;
+use adanav_run::Reasoning;
 use adanav_serve::frame::{encode_jpeg, encode_png};
 use adanav_serve::protocol::{CreateSession, ErrorBody, SessionSettings, StepReply};
 use adanav_serve::ServeError;

@@ -201,7 +201,7 @@ impl EmbeddedModel {
         }
     }
 
-    /// What this model is, for run identities (`adanav_run::eval_run::run_identity`): the digest
+    /// What this model is, for run identities (`adanav_run::run_identity`): the digest
     /// of every weight and of the checkpoint config (architecture, tokenizer size).
     pub fn identity(&self) -> Result<serde_json::Value> {
         let (weights, config) = net_identity(&self.action.net)?;

@@ -27,7 +27,7 @@ use adanav_eval::ReasoningMode;
 use adanav_report::{
     write_results_json, write_results_md, Comparison, Metric, PairedRow, Table, VariantResult,
 };
-use adanav_run::eval_run::Reasoning;
+use adanav_run::Reasoning;
 
 use crate::study::main_table::{run_main, write_main_report, Evaluated};
 use crate::study::{read_config, split_file, Study, StudyOverrides};

@@ -22,9 +22,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use serde::Serialize;
 
-use adanav_run::eval_run::{
-    read_records, run_eval, AgentSpec, EvalOptions, Reasoning, StepThroughput,
-};
+use adanav_run::{read_records, run_eval, AgentSpec, EvalOptions, Reasoning, StepThroughput};
 use adanav_vla::{CallStats, EmbeddedModel, GenerationConfig};
 
 /// Arguments of `adanav bench-model`.

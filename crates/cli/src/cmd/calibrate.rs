@@ -13,7 +13,7 @@ use anyhow::{bail, Context};
 
 use adanav::calibrate::CALIBRATION_FILE;
 use adanav::{calibrate_tau0, CalibrationStatistic};
-use adanav_run::eval_run::read_records;
+use adanav_run::read_records;
 
 /// Arguments of `adanav calibrate`.
 #[derive(clap::Args, Debug)]

@@ -14,12 +14,12 @@ use adanav::{Calibration, ModeSetKind, PriorConfig, TriggerKind};
 use adanav_model::SimEnvSource;
 use adanav_model::{OpenAiModel, ParserConfig};
 use adanav_run::budget::{calibrate_threshold, BudgetPoint};
-use adanav_run::eval_run::StepThroughput;
-use adanav_run::eval_run::{
+use adanav_run::oracle_reasoning::{OracleEnvSource, OracleReasoner, ReasoningText};
+use adanav_run::StepThroughput;
+use adanav_run::{
     run_eval, run_eval_in, write_throughput, AgentSpec, EvalOptions, EvalRunError, LearnedPolicy,
     Reasoning, Throughput,
 };
-use adanav_run::oracle_reasoning::{OracleEnvSource, OracleReasoner, ReasoningText};
 use adanav_vla::GenerationConfig;
 
 use super::openai_args::{sim_config, OpenAiArgs};
@@ -344,7 +344,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             print!("{}", r.table());
         }
         // The per-step details (entropies, reasoning, timings) live in records.jsonl.
-        let records = adanav_run::eval_run::read_records(&args.out.join("records.jsonl"))?;
+        let records = adanav_run::read_records(&args.out.join("records.jsonl"))?;
         print_reasoning(&records);
         if summary.skipped == 0 {
             let mut t = StepThroughput::from_records(&records, summary.wall_s);

@@ -11,7 +11,7 @@ use anyhow::{bail, Context};
 
 use adanav::Agent;
 use adanav_model::{OpenAiModel, ParserConfig, SimEnvConfig};
-use adanav_run::eval_run::AgentSpec;
+use adanav_run::AgentSpec;
 use adanav_serve::protocol::SimSettings;
 use adanav_serve::{EngineConfig, ServeConfig};
 use adanav_vla::GenerationConfig;

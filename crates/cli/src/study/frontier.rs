@@ -20,7 +20,7 @@ use adanav_report::{
     hard_trigger_share, plot_frontier, random_matched_rate, Comparison, CurvePoint, FrontierSeries,
     Metric, PairedRow, PlotRef, Table, VariantResult,
 };
-use adanav_run::eval_run::Reasoning;
+use adanav_run::Reasoning;
 
 use super::main_table::{evaluated, Evaluated, MainRun};
 use super::Study;

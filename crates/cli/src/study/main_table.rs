@@ -16,7 +16,7 @@ use adanav_report::{
     Comparison, CurvePoint, GifEpisode, GifOptions, Metric, PairedRow, PlotRef, StudyReport, Table,
     VariantResult,
 };
-use adanav_run::eval_run::Reasoning;
+use adanav_run::Reasoning;
 
 use super::{split_file, Study};
 
@@ -54,7 +54,7 @@ pub fn evaluated(
     name: &str,
     description: &str,
     reasoning: Reasoning,
-    policy: Option<adanav_run::eval_run::LearnedPolicy>,
+    policy: Option<adanav_run::LearnedPolicy>,
 ) -> anyhow::Result<Evaluated> {
     let episodes = split_file(&study.cfg.data, "r2r", "val_unseen");
     let n = study.cfg.eval_episodes;

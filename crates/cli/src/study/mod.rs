@@ -34,11 +34,11 @@ use adanav::{
 use adanav_eval::EpisodeRecord;
 use adanav_model::SimEnvSource;
 use adanav_run::budget::{calibrate_threshold, BudgetPoint};
-use adanav_run::eval_run::{
-    read_records, run_eval_in, AgentSpec, EvalOptions, EvalProgress, LearnedPolicy, Reasoning,
-};
 use adanav_run::oracle_reasoning::{
     OracleEnvSource, OracleReasoner, ReasoningText, REASONING_TEXT_FILE,
+};
+use adanav_run::{
+    read_records, run_eval_in, AgentSpec, EvalOptions, EvalProgress, LearnedPolicy, Reasoning,
 };
 use adanav_vla::{EmbeddedModel, GenerationConfig};
 

@@ -137,7 +137,7 @@ impl Default for OpenAiConfig {
 }
 
 impl OpenAiConfig {
-    /// What this backend is, for run identities (`adanav_run::eval_run::run_identity`): the served
+    /// What this backend is, for run identities (`adanav_run::run_identity`): the served
     /// model and every setting that changes its replies. Not the server URLs, timeouts,
     /// retries or concurrency: a run may be resumed against the same model served elsewhere.
     pub fn identity(&self) -> serde_json::Value {

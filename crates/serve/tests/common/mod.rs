@@ -8,7 +8,7 @@ use std::time::Duration;
 use adanav::Agent;
 use adanav::NavModel;
 use adanav_model::{ParserConfig, RgbFrame, SimEnvConfig};
-use adanav_run::eval_run::{AgentSpec, Reasoning};
+use adanav_run::{AgentSpec, Reasoning};
 use adanav_serve::protocol::SimSettings;
 use adanav_serve::{EngineConfig, ServeConfig, Server};
 use adanav_vla::EmbeddedModel;
