@@ -11,11 +11,11 @@ use std::time::Instant;
 use candle_core::{IndexOp, Tensor};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
 use super::calls::CallCounters;
 use super::checkpoint::LoadedVla;
 use super::engine::{EncodedFrame, Engine, HostFrames, Scratch, Segment, SeqCache};
-use super::model::GenerationConfig;
 use super::prompt::{
     action_window, build_prompt, history_indices, prompt_len, FrameRef, Task, INSTRUCTION_START,
 };
@@ -25,6 +25,27 @@ use super::vision::FrameTokens;
 use super::vla::{CopySpan, Piece};
 use adanav_model::error::{ModelError, Result};
 use adanav_model::sim_env::RgbFrame;
+
+/// Decoding settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GenerationConfig {
+    /// Sampling temperature; 0 = greedy (default 0, as NaVILA / NaVid evaluate).
+    pub temperature: f64,
+    /// Reasoning texts name their clause after "now :" as a verbatim span of the
+    /// instruction ([`super::span`]: the model picks the span; default false, free
+    /// decoding).
+    pub instruction_spans: bool,
+}
+
+impl Default for GenerationConfig {
+    fn default() -> Self {
+        GenerationConfig {
+            temperature: 0.0,
+            instruction_spans: false,
+        }
+    }
+}
 
 /// One network as a call runs it: its weights (candle, the reference decoder) and their
 /// host copies for the engine.

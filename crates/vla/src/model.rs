@@ -21,13 +21,12 @@ use adanav::{
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 
 use super::calls::{CallCounters, CallStats};
 use super::checkpoint::LoadedVla;
 use super::decode::{
-    self, core_err, encode_frame, span_tokens, vision_flops, Decoding, Network, OwnedNetwork,
-    SpanIds,
+    self, core_err, encode_frame, span_tokens, vision_flops, Decoding, GenerationConfig, Network,
+    OwnedNetwork, SpanIds,
 };
 use super::engine::{Engine, SeqCache};
 use super::prompt::{action_history_ids, Memory, Task};
@@ -36,27 +35,6 @@ use super::slots::run_slot_batches;
 use adanav_model::error::{ModelError, Result};
 use adanav_model::parse::{parse_action, ParserConfig};
 use adanav_model::sim_env::RgbFrame;
-
-/// Decoding settings.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct GenerationConfig {
-    /// Sampling temperature; 0 = greedy (default 0, as NaVILA / NaVid evaluate).
-    pub temperature: f64,
-    /// Reasoning texts name their clause after "now :" as a verbatim span of the
-    /// instruction ([`super::span`]: the model picks the span; default false, free
-    /// decoding).
-    pub instruction_spans: bool,
-}
-
-impl Default for GenerationConfig {
-    fn default() -> Self {
-        GenerationConfig {
-            temperature: 0.0,
-            instruction_spans: false,
-        }
-    }
-}
 
 /// The embedded model.
 #[derive(Debug)]
