@@ -237,8 +237,12 @@ pub fn train_with(
             if let Some(dir) = opts.run_dir {
                 check_same_config(dir, &r.meta.config, cfg)?;
             }
-            if let (Some(t), Some(dir), Some(f)) = (&r.state, opts.run_dir, &r.meta.state_file) {
-                buffer = BranchBuffer::from_tensors(t, dims, &dir.join(f))?;
+            if let Some(t) = &r.state {
+                // A restored checkpoint always has its run directory; the state file's name
+                // is only for the errors.
+                let file = r.meta.state_file.as_deref().unwrap_or_default();
+                let path = opts.run_dir.map_or_else(|| file.into(), |d| d.join(file));
+                buffer = BranchBuffer::from_tensors(t, dims, &path)?;
             }
             (r.uar, r.opt, r.meta.iterations_done)
         }

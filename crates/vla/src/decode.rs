@@ -88,7 +88,7 @@ pub(crate) struct Decoding {
 }
 
 /// One call's generated ids (EOS excluded) and the logits of every decoded position.
-pub(crate) type Generated = (Vec<u32>, Vec<Vec<f32>>);
+type Generated = (Vec<u32>, Vec<Vec<f32>>);
 
 /// The ids [`SpanConstraint`] needs: "now", ":" (the trigger) and "." (the end).
 pub(crate) type SpanIds = ([u32; 2], u32);
@@ -99,7 +99,7 @@ pub(crate) fn core_err(call: &'static str, episode_id: &str, e: ModelError) -> a
 
 /// The reasoner's frame cache for a call of `task`: the frames it reads, encoded by the
 /// reasoner's vision encoder in one batch where not yet encoded.
-pub(crate) fn reasoner_view(
+fn reasoner_view(
     r: &LoadedVla,
     counters: &CallCounters,
     slot: &mut Slot,
@@ -146,7 +146,7 @@ pub(crate) fn reasoner_view(
 
 /// The prompt of one call of `task` for `slot` over the frames `seen`, and the
 /// history frames it reads (by index into `seen`).
-pub(crate) fn prompt(
+fn prompt(
     net: &LoadedVla,
     slot: &Slot,
     seen: &FrameCache,
@@ -192,7 +192,7 @@ pub(crate) fn prompt(
 }
 
 /// The history-frame tokens `idx` of `seen`.
-pub(crate) fn history_of<'f>(seen: &'f FrameCache, idx: &[usize]) -> Result<Vec<&'f [f32]>> {
+fn history_of<'f>(seen: &'f FrameCache, idx: &[usize]) -> Result<Vec<&'f [f32]>> {
     idx.iter()
         .map(|&i| {
             seen.frames[i]
@@ -241,10 +241,9 @@ pub(crate) fn run_calls(
 /// prompt prefixes each slot's cache lacks, then every prompt's remaining rows, then the
 /// decoding steps, each stage one batched forward over the slots still decoding.
 /// Returns each call's generated ids and per-token logits.
-/// `spans`: constrain the clause after "now :" to an instruction span.
-/// `reasoner`: the calls run on the separate reasoner `net` and read its view of
-/// the frames.
-pub(crate) fn call_batch(
+/// `dec.spans`: constrain the clause after "now :" to an instruction span.
+/// `role`: which network's cache and view of the frames the calls read.
+fn call_batch(
     network: Network<'_>,
     counters: &CallCounters,
     dec: Decoding,
@@ -466,7 +465,7 @@ pub(crate) fn call_batch(
 
 /// Runs one call for one slot with candle's [`super::vla::Vla::generate_copy`] (the
 /// reference the engine is checked against): the generated ids and per-token logits.
-pub(crate) fn call_reference(
+fn call_reference(
     net: &LoadedVla,
     counters: &CallCounters,
     dec: Decoding,
@@ -538,10 +537,7 @@ pub(crate) fn call_reference(
 }
 
 /// Every item's cache, each taken at most once.
-pub(crate) fn caches_of<'s>(
-    items: &'s mut [(&mut Slot, Task)],
-    role: Role,
-) -> Vec<Option<&'s mut SeqCache>> {
+fn caches_of<'s>(items: &'s mut [(&mut Slot, Task)], role: Role) -> Vec<Option<&'s mut SeqCache>> {
     items
         .iter_mut()
         .map(|(s, _)| Some(s.cache_mut(role)))
@@ -560,7 +556,7 @@ pub(crate) fn vision_flops(cfg: &super::config::VlaConfig, frames: usize) -> u64
     (frames * per) as u64
 }
 
-pub(crate) fn host_vec(t: &Tensor) -> Result<Vec<f32>> {
+fn host_vec(t: &Tensor) -> Result<Vec<f32>> {
     Ok(t.flatten_all()?.to_vec1::<f32>()?)
 }
 
